@@ -13,6 +13,8 @@ episodes before it, collected with epsilon = 0.05 exploration; mean +- std over 
 
 * Table 1 — downstream reward: Train (n = 0), Test n = 2 / 4 / 6, per rule;
 * Table 2 — prediction accuracy: ID (n = 0), OOD n = 2 / 4 / 6, per rule;
+* Magnetic (``--rules magnetic``): Table 1's Train / Test columns and the model metrics
+  (SHD by event, one-step MSE on the train and test tasks);
 * Table 3 — codebook-size ablation (full_fork downstream reward n = 2 / 4 / 6), for the
   methods ``fcdl_k<K>`` (FCDL with codebook_size K) and the baselines present.
 
@@ -100,6 +102,17 @@ _K_ABLATION = {
     "oracle": ("7.83", "8.04", "9.66"),
     "ncd": ("10.95", "9.11", "10.32"),
 }
+# Magnetic (Train, Test)
+_R_MAGNETIC = {
+    "mlp": ("8.37", "0.86"),
+    "modular": ("8.45", "0.88"),
+    "gnn": ("8.53", "0.92"),
+    "nps": ("3.13", "0.91"),
+    "cdl": ("8.75", "1.10"),
+    "oracle": ("8.42", "0.95"),
+    "ncd": ("8.48", "1.31"),
+    "fcdl": ("8.52", "4.81"),
+}
 _COLS = ("train", "n2", "n4", "n6")
 PAPER: dict[tuple[str, str, str, str], str] = {}
 for _table, _rule, _src, _cols in (
@@ -108,6 +121,7 @@ for _table, _rule, _src, _cols in (
     ("accuracy", "full_fork", _A_FORK, ("id", "n2", "n4", "n6")),
     ("accuracy", "full_chain", _A_CHAIN, ("id", "n2", "n4", "n6")),
     ("k_ablation", "full_fork", _K_ABLATION, ("n2", "n4", "n6")),
+    ("reward", "magnetic", _R_MAGNETIC, ("train", "test")),
 ):
     for _m, _vals in _src.items():
         for _c, _v in zip(_cols, _vals):
@@ -177,7 +191,7 @@ def run_one(cfg: dict[str, Any], out: Path) -> str:
 
 def collect(out: Path) -> dict[str, Any] | None:
     """Final numbers of one run directory (None if it has no evaluation yet)."""
-    files = RunFiles(out)
+    files = RunFiles(out)  # (the eval records name their env; flatten_eval follows it)
     evals = files.read("eval")
     if not evals:
         return None
@@ -207,7 +221,10 @@ def tables(results: dict[tuple[str, str], list[dict[str, Any]]], methods, rules)
         return PAPER.get((table, rule, method, col), "—")
 
     lines.append("### Table 1 — downstream reward (ours / paper)\n")
-    for r in rules:
+    if "magnetic" in rules:
+        lines.extend(_magnetic_tables(results, methods, paper))
+    chem_rules = [r for r in rules if r != "magnetic"]
+    for r in chem_rules:
         lines.append(f"**{r}**\n")
         lines.append("| method | Train (n=0) | Test n=2 | Test n=4 | Test n=6 | runs |")
         lines.append("|---|---|---|---|---|---|")
@@ -222,7 +239,7 @@ def tables(results: dict[tuple[str, str], list[dict[str, Any]]], methods, rules)
             lines.append(f"| {m} | " + " | ".join(cells) + f" | {len(rows)} |")
         lines.append("")
     lines.append("### Table 2 — prediction accuracy (ours / paper)\n")
-    for r in rules:
+    for r in chem_rules:
         lines.append(f"**{r}**\n")
         lines.append("| method | ID (n=0) | OOD n=2 | OOD n=4 | OOD n=6 | runs |")
         lines.append("|---|---|---|---|---|---|")
@@ -254,6 +271,42 @@ def tables(results: dict[tuple[str, str], list[dict[str, Any]]], methods, rules)
     return "\n".join(lines) + "\n"
 
 
+def _magnetic_tables(results, methods, paper) -> list[str]:
+    """Magnetic columns of Table 1 and the model metrics of the same runs."""
+    lines = ["**magnetic**\n", "| method | Train | Test | runs |", "|---|---|---|---|"]
+    for m in methods:
+        rows = results.get(("magnetic", m), [])
+        train = _cell([x["train"] for x in rows], False)
+        test = _cell([x.get("test/return") for x in rows], False)
+        lines.append(
+            f"| {m} | {train} / {paper('reward', 'magnetic', m, 'train')} | "
+            f"{test} / {paper('reward', 'magnetic', m, 'test')} | {len(rows)} |"
+        )
+    lines += [
+        "",
+        "Magnetic model metrics at the same evaluation (SHD of the graph used vs the true "
+        "local graph; one-step MSE in m² on held-out train-task and on test-task transitions)\n",
+        "| method | SHD magnetic | SHD non-magnetic | SHD test task | MSE train task "
+        "| MSE test task | runs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in methods:
+        rows = results.get(("magnetic", m), [])
+        cells = [
+            _cell([x.get(k) for x in rows], False)
+            for k in ("shd/magnetic", "shd/non_magnetic", "shd/test")
+        ]
+        for k in ("train_task/mse", "test_task/mse"):
+            vals = [x.get(k) for x in rows if x.get(k) is not None]
+            cells.append(
+                f"{np.mean(vals):.3g} ± {np.std(vals):.2g}" if len(vals) > 1 else
+                (f"{vals[0]:.3g}" if vals else "—")
+            )  # fmt: skip
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {len(rows)} |")
+    lines.append("")
+    return lines
+
+
 def plot_comparison(root: Path, runs: dict[tuple[str, str], list[Path]], path: Path) -> None:
     """Test-1 return and OOD n=2 accuracy vs loop step, mean over seeds, per method."""
     import matplotlib
@@ -267,7 +320,10 @@ def plot_comparison(root: Path, runs: dict[tuple[str, str], list[Path]], path: P
         for (r, m), dirs in sorted(runs.items()):
             if r != rule:
                 continue
-            for j, key in enumerate(("test1/return", "ood/test1/accuracy")):
+            keys = ("test/return", "shd/test") if rule == "magnetic" else (
+                "test1/return", "ood/test1/accuracy"
+            )  # fmt: skip
+            for j, key in enumerate(keys):
                 series: dict[int, list[float]] = {}
                 for d in dirs:
                     for e in RunFiles(d).read("eval"):
@@ -277,8 +333,12 @@ def plot_comparison(root: Path, runs: dict[tuple[str, str], list[Path]], path: P
                 if series:
                     xs = sorted(series)
                     axes[i, j].plot(xs, [np.mean(series[x]) for x in xs], marker="o", label=m)
-        axes[i, 0].set_title(f"{rule}: test n=2 return")
-        axes[i, 1].set_title(f"{rule}: OOD n=2 accuracy")
+        if rule == "magnetic":
+            axes[i, 0].set_title("magnetic: test return")
+            axes[i, 1].set_title("magnetic: SHD on test-task samples")
+        else:
+            axes[i, 0].set_title(f"{rule}: test n=2 return")
+            axes[i, 1].set_title(f"{rule}: OOD n=2 accuracy")
         for ax in axes[i]:
             ax.set_xlabel("loop step")
             if ax.get_legend_handles_labels()[0]:
@@ -326,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
                 except ConfigError as exc:
                     print(f"config error: {exc}", file=sys.stderr)
                     return 2
-                extra = [f"model.name={name}", f"env.rule={rule}", f"seed={seed}"]
+                setting = ["env.name=magnetic"] if rule == "magnetic" else [f"env.rule={rule}"]
+                extra = [f"model.name={name}", *setting, f"seed={seed}"]
                 if mcfg:
                     extra.append(f"model.config={json.dumps(mcfg)}")
                 extra.append(f"train.total_steps={args.steps}")

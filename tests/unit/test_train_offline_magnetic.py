@@ -10,15 +10,9 @@ import numpy as np
 import torch
 from fcdl_model.base import DynamicsModel, StepOutput
 from fcdl_model.data import SingleEnvBatch, collect_random_episodes
+from fcdl_model.magnetic_eval import collect_magnetic, evaluate_magnetic, make_magnetic_env
 from fcdl_model.replay import EpisodeReplayBuffer
-from fcdl_model.train_offline import (
-    apply_env_defaults,
-    collect_magnetic,
-    evaluate_magnetic,
-    main,
-    make_magnetic_env,
-    resolve_config,
-)
+from fcdl_model.train_offline import apply_env_defaults, main, resolve_config
 from fcdl_sim.magnetic import global_graph, local_graphs, magnetic_spec
 from torch import Tensor, nn
 
@@ -96,12 +90,14 @@ def test_magnetic_resume_matches_an_uninterrupted_run(tmp_path):
 
 def test_magnetic_model_defaults_are_overridable():
     cfg = apply_env_defaults(resolve_config(None, []), "magnetic", "ncd")
-    assert cfg["model"] == {"learn_upper": True, "learn_action": True}
-    cfg = resolve_config(None, ["model.learn_upper=false"])
+    assert cfg["model"] == {"learn_upper": True, "learn_action": True, "normalize": True}
+    cfg = resolve_config(None, ["model.learn_upper=false", "model.normalize=false"])
     cfg = apply_env_defaults(cfg, "magnetic", "fcdl")
-    assert cfg["model"] == {"learn_upper": False, "learn_action": True}
+    assert cfg["model"] == {"learn_upper": False, "learn_action": True, "normalize": False}
     assert apply_env_defaults(resolve_config(None, []), "chemical", "fcdl")["model"] == {}
-    assert apply_env_defaults(resolve_config(None, []), "magnetic", "mlp")["model"] == {}
+    assert apply_env_defaults(resolve_config(None, []), "magnetic", "mlp")["model"] == {
+        "normalize": True
+    }
 
 
 def test_single_env_collector_on_magnetic():

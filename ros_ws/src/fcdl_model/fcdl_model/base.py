@@ -199,6 +199,15 @@ class DynamicsModel(nn.Module):
         self._gen_device: torch.device | None = None
         # saved with the weights so that a resumed training run draws the same noise
         self.register_buffer("_rng_state", torch.zeros(0, dtype=torch.uint8))
+        self._cont_state = [
+            sl for v, sl in zip(spec.state, spec.state_slices()) if v.kind == "continuous"
+        ]
+        self.normalizing = bool(getattr(config, "normalize", False)) and bool(self._cont_state)
+        if self.normalizing:  # identity until fit_normalization; saved with the weights
+            width = spec.state_width + spec.action_width
+            self.register_buffer("_in_shift", torch.zeros(width))
+            self.register_buffer("_in_scale", torch.ones(width))
+            self.register_buffer("_delta_scale", torch.ones(spec.state_width))
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -246,9 +255,65 @@ class DynamicsModel(nn.Module):
     def _inputs(self, state: Tensor, action: Tensor) -> Tensor:
         return torch.cat([state, action], dim=-1)
 
+    # ------------------------------------------------------------------ normalisation
+    @torch.no_grad()
+    def fit_normalization(
+        self, states: Tensor, actions: Tensor, next_states: Tensor, min_rel: float = 1e-2
+    ) -> None:
+        """Set the continuous-variable scaling from one-step data (flat ``[B, Ds]``,
+        ``[B, Da]``, ``[B, Ds]``); a no-op unless ``config.normalize``.
+
+        Continuous input columns are standardised (mean, std); each continuous head
+        predicts ``(s' - s) / delta_scale`` with ``delta_scale`` the per-dimension std of
+        the change, floored at ``min_rel`` times the input std (so that a variable that
+        never moves still gets a finite scale). Categorical columns stay unscaled.
+        """
+        if not self.normalizing:
+            return
+        inputs = self._inputs(states, actions).float()
+        shift = torch.zeros_like(self._in_shift)
+        scale = torch.ones_like(self._in_scale)
+        delta = torch.ones_like(self._delta_scale)
+        variables = list(self.spec.state) + list(self.spec.action)
+        slices = self.spec.state_slices() + [
+            slice(s.start + self.spec.state_width, s.stop + self.spec.state_width)
+            for s in self.spec.action_slices()
+        ]
+        for var, sl in zip(variables, slices):
+            if var.kind == "continuous":
+                col = inputs[:, sl]
+                shift[sl] = col.mean(0)
+                scale[sl] = col.std(0).clamp_min(1e-6)
+        for sl in self._cont_state:
+            change = (next_states[:, sl] - states[:, sl]).float()
+            delta[sl] = change.std(0).clamp_min(1e-12).maximum(min_rel * scale[sl])
+        self._in_shift.copy_(shift.to(self._in_shift.device))
+        self._in_scale.copy_(scale.to(self._in_scale.device))
+        self._delta_scale.copy_(delta.to(self._delta_scale.device))
+
+    def _forward(self, inputs: Tensor, train: bool) -> StepOutput:
+        """:meth:`_step` in data units: normalised inputs in, continuous heads' change
+        predictions turned back into next-state means and stds (when normalising)."""
+        if not self.normalizing:
+            return self._step(inputs, train)
+        out = self._step((inputs - self._in_shift) / self._in_scale, train)
+        params = list(out.params)
+        k = 0
+        for j, var in enumerate(self.spec.state):
+            if var.kind == "continuous":
+                sl = self._cont_state[k]
+                k += 1
+                mean, std = params[j]
+                d = self._delta_scale[sl]
+                params[j] = (inputs[:, sl] + d * mean, d * std)
+        out.params = params
+        return out
+
     # ------------------------------------------------------------------ subclass API
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
-        """One prediction step on flat inputs ``[B, Ds + Da]`` (state then action)."""
+        """One prediction step on flat inputs ``[B, Ds + Da]`` (state then action); when
+        ``normalizing``, inputs are standardised and continuous heads predict scaled
+        changes (see :meth:`_forward`)."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ protocol
@@ -272,7 +337,7 @@ class DynamicsModel(nn.Module):
         codes = []
         with self._shared_tables():
             for t in range(H):
-                out = self._step(self._inputs(state, batch.actions[:, t]), train=True)
+                out = self._forward(self._inputs(state, batch.actions[:, t]), train=True)
                 target = batch.next_states[:, t]
                 pred_sum = pred_sum + variable_nll(self.spec, out.params, target).mean()
                 for key, (coef, value) in out.aux.items():
@@ -336,7 +401,7 @@ class DynamicsModel(nn.Module):
     def predict(self, state: Tensor, action: Tensor) -> Prediction:
         """One-step prediction in eval mode (no gradient) with the code/graph used."""
         with self._evaluating():
-            out = self._step(self._inputs(state, action), train=False)
+            out = self._forward(self._inputs(state, action), train=False)
             return self._to_prediction(out, state.shape[0], state.device)
 
     def _to_prediction(self, out: StepOutput, B: int, device: torch.device) -> Prediction:
@@ -363,8 +428,8 @@ class DynamicsModel(nn.Module):
         """Open-loop roll-out in eval mode, feeding the most likely values back.
 
         ``state`` is ``[B, Ds]`` or ``[1, Ds]`` (shared start); ``actions`` ``[B, H, Da]``.
-        Identical (state, action) rows are computed once (exact in eval mode, where every
-        row is processed independently).
+        Identical (state, action) rows are computed once when every variable is
+        categorical (exact in eval mode, where every row is processed independently).
         """
         B, H = actions.shape[0], actions.shape[1]
         if state.dim() == 1:
@@ -402,20 +467,22 @@ class DynamicsModel(nn.Module):
         """Eval step on the distinct rows of ``inputs``; returns the inverse index."""
         B = inputs.shape[0]
         if B < 2:
-            return self._step(inputs, train=False), None
+            return self._forward(inputs, train=False), None
         key = _row_keys(self.spec, inputs)
         if key is not None:
             uniq, inverse = torch.unique(key, return_inverse=True)
             if uniq.shape[0] == B:
-                return self._step(inputs, train=False), None
+                return self._forward(inputs, train=False), None
             first = torch.full((uniq.shape[0],), B, dtype=torch.long, device=inputs.device)
             first.scatter_reduce_(0, inverse, torch.arange(B, device=inputs.device), "amin")
             rows = inputs[first]
+        elif self._cont_state or any(v.kind == "continuous" for v in self.spec.action):
+            return self._forward(inputs, train=False), None  # continuous rows rarely repeat
         else:
             rows, inverse = torch.unique(inputs, dim=0, return_inverse=True)
             if rows.shape[0] == B:
-                return self._step(inputs, train=False), None
-        return self._step(rows, train=False), inverse
+                return self._forward(inputs, train=False), None
+        return self._forward(rows, train=False), inverse
 
     # ------------------------------------------------------------------ training helper
     def make_optimizer(self) -> torch.optim.Optimizer:

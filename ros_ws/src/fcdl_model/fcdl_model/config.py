@@ -15,6 +15,24 @@ class ConfigError(ValueError):
     """Invalid model configuration; the message names the key."""
 
 
+# Per-env model defaults, applied for keys a configuration does not set. Magnetic: the whole
+# graph (upper triangle and action column) is learned (the release's notes for Magnetic), and
+# continuous variables are scaled (``normalize``; docs/models.md).
+ENV_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "magnetic": {
+        "*": {"normalize": True},
+        "fcdl": {"learn_upper": True, "learn_action": True},
+        "ncd": {"learn_upper": True, "learn_action": True},
+    },
+}
+
+
+def env_model_defaults(env: str, model: str) -> dict[str, Any]:
+    """The model-config defaults of ``env`` for ``model`` (empty for Chemical)."""
+    table = ENV_MODEL_DEFAULTS.get(env, {})
+    return {**table.get("*", {}), **table.get(model, {})}
+
+
 @dataclass
 class CommonConfig:
     """Keys shared by every model."""
@@ -28,6 +46,10 @@ class CommonConfig:
     # gradients through the training roll-out's own samples (spec §2). False (not the
     # release behaviour) detaches steps 2.. inputs: cheaper, e.g. for the GNN's table path
     rollout_grad: bool = True
+    # continuous variables only (no effect on all-categorical specs such as Chemical; not in
+    # the release): standardised continuous inputs and Gaussian heads that predict the
+    # one-step change in units of its data std (``DynamicsModel.fit_normalization``)
+    normalize: bool = False
 
     def check(self) -> None:
         """Range checks (raise ConfigError naming the key)."""

@@ -23,9 +23,10 @@ is no noisy-node test; the evaluation has ``id`` (3-step roll-out MSE), ``train_
 ``test_task`` (one-step prediction MSE per variable; test: also 3-step MSE and SHD), ``shd``
 and ``shd_event`` (SHD of the model's graphs vs ``info["local_graph"]`` on magnetic /
 non-magnetic transitions), code usage per event and ``event_graphs.png`` (the graphs the model
-uses in the two events next to the truth, paper Fig. 5). FCDL / NCD default to
-``model.learn_upper = model.learn_action = true`` there (:data:`MAGNETIC_MODEL_DEFAULTS`;
-``--set`` overrides them).
+uses in the two events next to the truth, paper Fig. 5). Magnetic's model defaults
+(:data:`fcdl_model.config.ENV_MODEL_DEFAULTS`: ``model.normalize = true`` for every model,
+``learn_upper = learn_action = true`` for FCDL / NCD) apply unless ``--set`` overrides them;
+the scaling is fitted on the collected train split before the first update.
 """
 
 from __future__ import annotations
@@ -48,18 +49,15 @@ import yaml
 
 from . import metrics as M
 from . import plots
-from .config import ConfigError
+from .config import ConfigError, env_model_defaults
+from .magnetic_eval import (
+    collect_magnetic,
+    evaluate_magnetic,
+)
 from .replay import EpisodeReplayBuffer
 
 MODELS = ("fcdl", "ncd", "oracle", "mlp", "modular", "gnn")
 ENVS = ("chemical", "magnetic")
-
-# Magnetic: the whole graph (upper triangle and the action column) is learned (the release's
-# notes for Magnetic); applied to the graph-learning models unless the config sets the key.
-MAGNETIC_MODEL_DEFAULTS: dict[str, dict[str, Any]] = {
-    "fcdl": {"learn_upper": True, "learn_action": True},
-    "ncd": {"learn_upper": True, "learn_action": True},
-}
 
 # Every configurable key. Sections other than "model" are validated here; "model" is
 # passed to build_model, which rejects unknown keys (the learning rate and gradient clip are
@@ -135,11 +133,10 @@ def resolve_config(config_path: str | None, sets: Sequence[str]) -> dict[str, An
 
 
 def apply_env_defaults(cfg: dict[str, Any], env: str, model: str) -> dict[str, Any]:
-    """Fill the env's model defaults (Magnetic: :data:`MAGNETIC_MODEL_DEFAULTS`) for keys the
-    configuration does not set; returns ``cfg`` (modified in place)."""
-    if env == "magnetic":
-        for key, value in MAGNETIC_MODEL_DEFAULTS.get(model, {}).items():
-            cfg["model"].setdefault(key, value)
+    """Fill the env's model defaults (:data:`fcdl_model.config.ENV_MODEL_DEFAULTS`) for keys
+    the configuration does not set; returns ``cfg`` (modified in place)."""
+    for key, value in env_model_defaults(env, model).items():
+        cfg["model"].setdefault(key, value)
     return cfg
 
 
@@ -168,30 +165,6 @@ def chemical_noise_fn(spec: Any) -> M.NoiseFn:
         return out.reshape(flat.shape[0], -1)
 
     return fn
-
-
-def make_magnetic_env(task: str, backend: str) -> Any:
-    """A Magnetic Gymnasium env (``fcdl_sim/Magnetic-v0``) of ``task`` on ``backend``."""
-    import fcdl_sim  # registers the ids
-    import gymnasium as gym
-
-    return gym.make(fcdl_sim.MAGNETIC_ID, task=task, backend=backend)
-
-
-def collect_magnetic(
-    task: str, backend: str, transitions: int, rng: np.random.Generator
-) -> tuple[Any, dict[str, np.ndarray | None]]:
-    """Random-policy episodes of a Magnetic task covering ``transitions`` steps: (spec, data)."""
-    from .data import collect_random_episodes
-
-    env = make_magnetic_env(task, backend)
-    try:
-        spec = env.unwrapped.spec_factored
-        n_eps = math.ceil(transitions / env.unwrapped.horizon)
-        data = collect_random_episodes(env, n_eps, rng, spec=spec)
-    finally:
-        env.close()
-    return spec, data
 
 
 # ---------------------------------------------------------------------------------- eval
@@ -238,111 +211,6 @@ def evaluate(
         out["_mean_graph"] = {
             "model (mean over batch)": M._np(adj).astype(float).mean(axis=0),
         }
-    return out
-
-
-def _subset(trans: Any, keep: np.ndarray) -> Any:
-    """Rows ``keep`` (bool ``[B]``) of a :class:`~fcdl_model.replay.TransitionBatch`."""
-    idx = torch.as_tensor(np.flatnonzero(keep), device=trans.state.device)
-    return type(trans)(
-        state=trans.state[idx],
-        action=trans.action[idx],
-        next_state=trans.next_state[idx],
-        local_graph=None if trans.local_graph is None else trans.local_graph[keep],
-        local_context=None if trans.local_context is None else trans.local_context[keep],
-        index=trans.index[keep],
-    )
-
-
-def prediction_errors(model: Any, trans: Any, spec: Any) -> dict[str, Any]:
-    """One-step prediction MSE (most likely next state) over the continuous dims: ``mse``
-    (all of them), ``mse_per_variable`` (name -> MSE over its dims), ``accuracy`` of the
-    categorical variables, and the same ``mse`` split by the start state's event (``local`` /
-    ``global``: Magnetic magnetic / non-magnetic)."""
-    with M.eval_mode(model):
-        pred = M._np(model.predict(trans.state, trans.action).mode())
-    true = M._np(trans.next_state)
-    err2 = (pred - true) ** 2
-    out: dict[str, Any] = {"n": int(len(true)), "mse_per_variable": {}}
-    cont = []
-    for var, sl in zip(spec.state, spec.state_slices()):
-        if var.kind == "continuous":
-            cont.extend(range(sl.start, sl.stop))
-            out["mse_per_variable"][var.name] = float(err2[:, sl].mean())
-    out["mse"] = float(err2[:, cont].mean()) if cont else None
-    cat = M.categorical_indices(pred, spec) == M.categorical_indices(true, spec)
-    out["accuracy"] = float(cat.mean()) if cat.size else None
-    ctx = trans.local_context
-    if ctx is not None and cont:
-        for name, keep in (("local", ctx), ("global", ~ctx)):
-            out[f"mse_{name}"] = float(err2[keep][:, cont].mean()) if keep.any() else None
-    return out
-
-
-def evaluate_magnetic(
-    model: Any,
-    buffer: EpisodeReplayBuffer,
-    test_buffer: EpisodeReplayBuffer,
-    cfg: Mapping[str, Any],
-    seed: int,
-    with_graphs: bool = True,
-) -> dict[str, Any]:
-    """All Magnetic metrics of one evaluation (fixed eval RNG, see the module docstring).
-
-    ``shd`` is :func:`fcdl_model.metrics.graph_metrics` on transitions of both splits
-    (``local`` = magnetic event, ``global`` = non-magnetic); ``shd_event`` repeats its
-    ``all`` variant (every entry of the 5 x 6 graph; the self edges are on in both the truth
-    and every model, so this is the off-diagonal SHD, action column included) by event.
-    """
-    ev = cfg["eval"]
-    spec = buffer.spec
-    rng = np.random.default_rng([seed, 2])
-    out: dict[str, Any] = {}
-    out["id"] = M.id_metrics(model, buffer, ev["id_batch"], ev["n_step"], "eval", rng)
-    trans = buffer.sample_transitions(ev["shd_batch"], local_context_only=False, rng=rng)
-    out["shd"] = shd = M.graph_metrics(model, trans, spec)
-    out["shd_event"] = {
-        "magnetic": shd["all"]["local"],
-        "non_magnetic": shd["all"]["global"],
-        "n_magnetic": shd["all"]["n_local"],
-        "n": shd["n"],
-    }
-    held_out = buffer.sample_transitions(
-        ev["shd_batch"], local_context_only=False, split="eval", rng=rng
-    )
-    out["train_task"] = prediction_errors(model, held_out, spec)
-    test = test_buffer.sample_transitions(ev["shd_batch"], local_context_only=False, rng=rng)
-    out["test_task"] = {
-        "one_step": prediction_errors(model, test, spec),
-        "multi_step": M.id_metrics(model, test_buffer, ev["id_batch"], ev["n_step"], "all", rng),
-        "shd": M.graph_metrics(model, test, spec),
-    }
-    ctx = trans.local_context
-    groups = {"magnetic": _subset(trans, ctx), "non-magnetic": _subset(trans, ~ctx), "test": test}
-    id_batch = buffer.sample_sequences(ev["id_batch"], 1, "eval", rng=rng)
-    usage_id = M.code_usage(model, id_batch.state, id_batch.actions[:, 0])
-    if usage_id is None:
-        out["code_usage"] = None
-    else:
-        usage: dict[str, Any] = {"id": usage_id.tolist()}
-        for name, g in groups.items():
-            if len(g.index):
-                usage[name] = M.code_usage(model, g.state, g.action).tolist()
-        out["code_usage"] = usage
-    if with_graphs:
-        graphs = M.code_graphs(model)
-        out["code_graphs"] = None if graphs is None else graphs.astype(int).tolist()
-        truth, used = {}, {}
-        with M.eval_mode(model):
-            for name, g in groups.items():
-                if not len(g.index):
-                    continue
-                _, adj = model.local_graph(g.state, g.action)
-                used[name] = M._np(adj).astype(float).mean(axis=0)
-                if name != "test":
-                    truth[name] = g.local_graph.astype(float).mean(axis=0)
-        out["_true_graphs"] = {f"true: {k}": v for k, v in truth.items()}
-        out["_event_graphs"] = {"truth": truth, "model": used}
     return out
 
 
@@ -635,6 +503,10 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
             n_eps = math.ceil(args.transitions / env.max_steps)
             data = collect_random_episodes(env, n_eps, np.random.default_rng([args.seed, 1]))
         buffer.add_episodes(**data)
+        fit = buffer.sample_transitions(
+            20_000, False, "train", np.random.default_rng([args.seed, 4])
+        )
+        model.fit_normalization(fit.state, fit.action, fit.next_state)  # no-op unless normalize
         timing["collect_s"] = time.time() - t0
 
     if magnetic:

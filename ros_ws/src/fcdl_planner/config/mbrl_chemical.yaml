@@ -13,6 +13,7 @@ env:
   noise_scale: 100.0     # sigma of the multiplicative sensor noise in the tests
   seed_stride: 10000     # env k is seeded seed + 10000 * k
   train_flag_prob: 0.9   # per-episode train/eval split of the replay buffer
+  backend: robosuite     # Magnetic only (robosuite | mujoco)
 model:
   name: fcdl             # fcdl | ncd | oracle | mlp | modular | gnn
   config: {}             # model hyperparameters, passed to fcdl_model.build_model

@@ -1,9 +1,10 @@
 """Experiment configuration: YAML file + command-line overrides, validated key by key.
 
-The defaults below equal ``config/mbrl_chemical.yaml`` (the paper's full budget). A YAML
-file only needs the keys it changes. Overrides use dotted keys, ``--set model.name=ncd``
+The defaults below equal ``config/mbrl_chemical.yaml`` (the paper's full budget);
+``env.name: magnetic`` starts from :data:`ENV_PRESETS` instead (``config/mbrl_magnetic.yaml``).
+A YAML file only needs the keys it changes. Overrides use dotted keys, ``--set model.name=ncd``
 (the value is parsed as YAML: ``1e-4``, ``true``, ``[1, 2]``), or the shorthands
-``--model``, ``--rule``, ``--seed``, ``--steps``, ``--device``, ``--run-dir``.
+``--model``, ``--env``, ``--rule``, ``--seed``, ``--steps``, ``--device``, ``--run-dir``.
 
 Every error is a :class:`ConfigError` whose message starts with the offending dotted key.
 """
@@ -23,6 +24,9 @@ from fcdl_planner.cem import CEMConfig
 MODEL_NAMES = ("fcdl", "ncd", "oracle", "mlp", "modular", "gnn", "cdl", "grader", "nps")
 RULES = ("full_fork", "full_chain")
 TEST_TASKS = ("test1", "test2", "test3")
+ENVS = ("chemical", "magnetic")
+ENV_TEST_TASKS = {"chemical": TEST_TASKS, "magnetic": ("test",)}
+MAGNETIC_BACKENDS = ("robosuite", "mujoco")
 
 # Keys whose value is a free-form mapping passed through to another component.
 FREE_KEYS = {"model.config"}
@@ -41,6 +45,7 @@ DEFAULTS: dict[str, Any] = {
         "noise_scale": 100.0,
         "seed_stride": 10000,  # env k of a vector env is seeded seed + stride * k
         "train_flag_prob": 0.9,  # per-episode train/eval split
+        "backend": "robosuite",  # Magnetic only: robosuite (the Panda) or mujoco (fast)
     },
     "model": {
         "name": "fcdl",
@@ -65,6 +70,18 @@ DEFAULTS: dict[str, Any] = {
         "max_sample_time": 128,
     },
     "cem": CEMConfig().to_dict(),
+}
+
+
+# Per-env defaults applied over DEFAULTS before the YAML file and the overrides (the env is
+# the one they name). Magnetic: the continuous CEM preset (horizon 1, 64 / 32, 5 iterations,
+# noise 1e-4), the one downstream test, a budget that fits this machine (docs/training.md).
+ENV_PRESETS: dict[str, dict[str, Any]] = {
+    "magnetic": {
+        "env": {"test_tasks": ["test"]},
+        "train": {"total_steps": 5000, "init_steps": 500, "test_freq": 500},
+        "cem": CEMConfig.magnetic().to_dict(),
+    },
 }
 
 
@@ -148,12 +165,18 @@ def validate(cfg: dict[str, Any]) -> dict[str, Any]:
             raise ConfigError(f"{key}: {msg}")
 
     env, model, train, cem = cfg["env"], cfg["model"], cfg["train"], cfg["cem"]
-    need(env["name"] == "chemical", "env.name", f"only 'chemical' is supported: {env['name']!r}")
+    need(env["name"] in ENVS, "env.name", f"must be one of {ENVS}, got {env['name']!r}")
     need(env["rule"] in RULES, "env.rule", f"must be one of {RULES}, got {env['rule']!r}")
+    need(
+        env["backend"] in MAGNETIC_BACKENDS,
+        "env.backend",
+        f"must be one of {MAGNETIC_BACKENDS}, got {env['backend']!r}",
+    )
     need(env["num_envs"] >= 1, "env.num_envs", "must be >= 1")
     need(env["num_test_envs"] >= 1, "env.num_test_envs", "must be >= 1")
-    bad = [t for t in env["test_tasks"] if t not in TEST_TASKS]
-    need(not bad, "env.test_tasks", f"unknown tasks {bad} (known: {TEST_TASKS})")
+    known = ENV_TEST_TASKS[env["name"]]
+    bad = [t for t in env["test_tasks"] if t not in known]
+    need(not bad, "env.test_tasks", f"unknown tasks {bad} for {env['name']} (known: {known})")
     need(env["noise_scale"] >= 0, "env.noise_scale", "must be >= 0")
     need(env["seed_stride"] >= 1, "env.seed_stride", "must be >= 1")
     need(0.0 <= env["train_flag_prob"] <= 1.0, "env.train_flag_prob", "must be in [0, 1]")
@@ -188,22 +211,40 @@ def load_config(
     overrides: Iterable[str] = (),
     updates: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Defaults <- YAML file <- ``updates`` (nested dict) <- ``overrides`` (``a.b=value``)."""
-    cfg = copy.deepcopy(DEFAULTS)
+    """Defaults <- env preset (:data:`ENV_PRESETS`, for the env the sources name) <- YAML file
+    <- ``updates`` (nested dict) <- ``overrides`` (``a.b=value``); then the env's model
+    defaults (``fcdl_model.config.env_model_defaults``) fill keys ``model.config`` lacks."""
+    from fcdl_model.config import env_model_defaults
+
+    data: Mapping[str, Any] = {}
     if path is not None:
         with open(path) as f:
             data = yaml.safe_load(f) or {}
         if not isinstance(data, Mapping):
             raise ConfigError(f"<root>: {path} must hold a mapping")
-        _merge(cfg, data)
-    if updates:
-        _merge(cfg, updates)
+    parsed = []
     for item in overrides:
         key, sep, raw = item.partition("=")
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"{item or '<empty>'}: override must look like key.sub=value")
-        _merge(cfg, _nest(key, yaml.safe_load(raw) if raw.strip() else None))
+        parsed.append(_nest(key, yaml.safe_load(raw) if raw.strip() else None))
+    sources = [data, *([updates] if updates else []), *parsed]
+
+    def build(preset: Mapping[str, Any] | None) -> dict[str, Any]:
+        cfg = copy.deepcopy(DEFAULTS)
+        if preset:
+            _merge(cfg, preset)
+        for src in sources:
+            _merge(cfg, src)
+        return cfg
+
+    cfg = build(None)
+    if cfg["env"]["name"] in ENV_PRESETS:
+        cfg = build(ENV_PRESETS[cfg["env"]["name"]])
+    if cfg["env"]["name"] in ENVS and cfg["model"]["name"] in MODEL_NAMES:
+        defaults = env_model_defaults(cfg["env"]["name"], cfg["model"]["name"])
+        cfg["model"]["config"] = {**defaults, **cfg["model"]["config"]}
     return validate(cfg)
 
 
@@ -237,6 +278,7 @@ def add_cli_args(parser: argparse.ArgumentParser) -> None:
         help="override a config key, e.g. --set model.name=ncd (repeatable)",
     )
     parser.add_argument("--model", default=None, help="shorthand for --set model.name=...")
+    parser.add_argument("--env", default=None, help="shorthand for --set env.name=...")
     parser.add_argument("--rule", default=None, help="shorthand for --set env.rule=...")
     parser.add_argument("--seed", type=int, default=None, help="shorthand for --set seed=...")
     parser.add_argument("--steps", type=int, default=None, help="train.total_steps")
@@ -249,6 +291,7 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     short = []
     for flag, key in (
         ("model", "model.name"),
+        ("env", "env.name"),
         ("rule", "env.rule"),
         ("seed", "seed"),
         ("steps", "train.total_steps"),
@@ -262,8 +305,10 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def default_run_dir(cfg: Mapping[str, Any], root: str | Path = "runs") -> Path:
-    """``runs/<env>_<rule>_<model>_s<seed>`` unless ``run_dir`` is set."""
+    """``runs/<env>_<rule>_<model>_s<seed>`` (Magnetic: ``runs/magnetic_<model>_s<seed>``)
+    unless ``run_dir`` is set."""
     if cfg.get("run_dir"):
         return Path(cfg["run_dir"])
     env = cfg["env"]
-    return Path(root) / f"{env['name']}_{env['rule']}_{cfg['model']['name']}_s{cfg['seed']}"
+    setting = env["name"] if env["name"] != "chemical" else f"{env['name']}_{env['rule']}"
+    return Path(root) / f"{setting}_{cfg['model']['name']}_s{cfg['seed']}"

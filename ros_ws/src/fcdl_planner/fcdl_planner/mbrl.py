@@ -44,19 +44,26 @@ from fcdl_planner.config import (
     dump_config,
     load_config,
 )
-from fcdl_planner.rewards import ChemicalReward
+from fcdl_planner.tasks import ChemicalTask, MagneticTask, make_task
 
-EVAL_COLUMNS = [
-    "step",
-    "n_samples",
-    "updates",
-    "wall_s",
-    *[f"{t}/{k}" for t in ("test1", "test2", "test3") for k in ("return", "success")],
-    "id/accuracy",
-    "id/nll",
-    *[f"ood/{t}/accuracy" for t in ("test1", "test2", "test3")],
-    "train/return_recent",
-]
+TASKS = {"chemical": ChemicalTask, "magnetic": MagneticTask}
+DOWNSTREAM_TASKS = {"chemical": ("test1", "test2", "test3"), "magnetic": ("test",)}
+
+
+def eval_columns(env: str = "chemical") -> list[str]:
+    """The ``eval.csv`` columns of an env's runs."""
+    return [
+        "step",
+        "n_samples",
+        "updates",
+        "wall_s",
+        *[f"{t}/{k}" for t in DOWNSTREAM_TASKS[env] for k in ("return", "success")],
+        *TASKS[env].model_columns,
+        "train/return_recent",
+    ]
+
+
+EVAL_COLUMNS = eval_columns("chemical")
 TRAIN_COLUMNS = [
     "step",
     "episode",
@@ -143,46 +150,6 @@ def _env_seeds(seed: int, num: int, stride: int, episode: int = 0) -> list[int]:
     return [int(seed + stride * k + 1_000_000 * episode) for k in range(num)]
 
 
-class ChemicalTask:
-    """Glue to the Chemical env: env construction, observations, reward, noise, test levels."""
-
-    def __init__(self, cfg: Mapping[str, Any]) -> None:
-        from fcdl_sim import chemical
-
-        self.chem = chemical
-        self.cfg = cfg
-        self.rule = cfg["env"]["rule"]
-        self.mechanisms = chemical.Mechanisms.from_seed(int(cfg["seed"]))
-        self.spec = chemical.chemical_spec("train")
-
-    def make_env(self, task: str, num_envs: int, noisy: bool) -> Any:
-        scale = float(self.cfg["env"]["noise_scale"]) if noisy else 0.0
-        return self.chem.ChemicalVecEnv(
-            num_envs,
-            rule=self.rule,
-            task=task,
-            noise_scale=scale,
-            mechanisms=self.mechanisms,
-        )
-
-    def match(self, task: str) -> np.ndarray:
-        return self.chem.match_set(task)
-
-    def noisy_nodes(self, task: str) -> list[int]:
-        return list(self.chem.default_noisy_nodes(task))
-
-    def noise_fn(self) -> Callable[..., np.ndarray]:
-        spec = self.spec
-        n_var, n_cls = spec.num_state, spec.state[0].n
-
-        def fn(flat: np.ndarray, noisy: Sequence[int], scale: float, rng: np.random.Generator):
-            colors = np.asarray(flat).reshape(len(flat), n_var, n_cls).argmax(-1)
-            out = self.chem.noisy_one_hot(colors, list(noisy), scale, rng)
-            return out.reshape(len(flat), -1)
-
-        return fn
-
-
 def _obs(obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
     """``(state [E, Ds], goal [E, Ds or N])`` float tensors from a vector-env observation."""
     state = np.asarray(obs["state"], np.float32)
@@ -192,19 +159,15 @@ def _obs(obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
     )
 
 
-def _clean(info: Mapping[str, Any], spec: Any) -> np.ndarray:
-    """Clean flat one-hot states ``[E, Ds]`` from the env's true colours (for the buffer)."""
-    return spec.one_hot_state(np.asarray(info["colors"]))
-
-
 # ---------------------------------------------------------------------------------- eval
 def evaluate_downstream(
-    task_glue: ChemicalTask,
+    task_glue: ChemicalTask | MagneticTask,
     rollout: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     cfg: Mapping[str, Any],
     device: torch.device,
 ) -> dict[str, dict[str, float]]:
-    """One episode per test env and task; deterministic CEM on noisy observations.
+    """One episode per test env and task; deterministic CEM on the test observations
+    (Chemical: noisy).
 
     Test envs are re-created with the same seeds (``seed + stride * k``) and the planner with
     the same seed at every call, so every evaluation sees identical initial states/targets.
@@ -214,11 +177,10 @@ def evaluate_downstream(
     spec = task_glue.spec
     for task in env_cfg["test_tasks"]:
         env = task_glue.make_env(task, env_cfg["num_test_envs"], noisy=True)
-        reward = ChemicalReward(spec, match=task_glue.match(task))
         planner = CEMPlanner(
             spec,
             rollout,
-            reward,
+            task_glue.reward(task),
             CEMConfig.from_dict(cfg["cem"]),
             seed=int(cfg["seed"]) + 7_777,
             device=device,
@@ -231,62 +193,12 @@ def evaluate_downstream(
         while not done:
             s, g = _obs(obs)
             res = planner.plan(s.to(device), g.to(device), deterministic=True)
-            actions = _np(res.indices[:, 0])
+            actions, _ = task_glue.planned_actions(res)
             obs, r, term, trunc, info = env.step(actions)
             ret += np.asarray(r, float)
             success |= np.asarray(info["success"], bool)
             done = bool(np.all(np.asarray(term) | np.asarray(trunc)))
         out[task] = {"return": float(ret.mean()), "success": float(success.mean())}
-        if hasattr(env, "close"):
-            env.close()
-    return out
-
-
-def evaluate_model(
-    model: Any,
-    buffer: Any,
-    task_glue: ChemicalTask,
-    cfg: Mapping[str, Any],
-    step: int,
-) -> dict[str, Any]:
-    """ID accuracy (eval split, n-step), OOD accuracy per test level, code usage."""
-    from fcdl_model import metrics as M
-
-    rng = np.random.default_rng([int(cfg["seed"]), 99, step])
-    out: dict[str, Any] = {}
-    try:
-        idm = M.id_metrics(
-            model, buffer, cfg["train"]["eval_batch_size"], cfg["model"]["n_step"], "eval", rng
-        )
-        out["id"] = {"accuracy": idm.get("accuracy"), "nll": idm.get("nll")}
-    except RuntimeError as exc:  # no eval-split episode yet
-        out["id"] = {"accuracy": None, "nll": None, "error": str(exc)}
-    levels = {t: task_glue.noisy_nodes(t) for t in cfg["env"]["test_tasks"]}
-    try:
-        tr = buffer.sample_transitions(cfg["train"]["ood_batch_size"], True, "all", rng)
-    except RuntimeError as exc:
-        out["ood"] = {t: {"accuracy": None, "error": str(exc)} for t in levels}
-        return out
-    ood = M.ood_metrics(
-        model, tr, task_glue.spec, task_glue.noise_fn(), levels, cfg["env"]["noise_scale"], rng
-    )
-    out["ood"] = {t: {"accuracy": v.get("accuracy")} for t, v in ood.items()}
-    # code usage: ID = eval-split sequences' first transitions; OOD = test1-noisy inputs
-    idb = buffer.sample_transitions(cfg["train"]["ood_batch_size"], False, "all", rng)
-    usage = {"ID": M.code_usage(model, idb.state, idb.action)}
-    if levels:
-        first = next(iter(levels))
-        noisy = task_glue.noise_fn()(_np(tr.state), levels[first], cfg["env"]["noise_scale"], rng)
-        x = torch.as_tensor(np.asarray(noisy, np.float32), device=tr.state.device)
-        usage[f"OOD ({first})"] = M.code_usage(model, x, tr.action)
-    if all(v is not None for v in usage.values()):
-        out["code_usage"] = {k: np.asarray(v).tolist() for k, v in usage.items()}
-    true = M.mean_true_graphs(idb)  # edge frequency of the true graphs, by context
-    if true:
-        out["true_graphs"] = {k: np.asarray(v).tolist() for k, v in true.items()}
-    graphs = M.graph_metrics(model, tr, task_glue.spec)
-    if graphs is not None:
-        out["shd"] = {k: v.get("mean") for k, v in graphs.items() if isinstance(v, dict)}
     return out
 
 
@@ -294,15 +206,17 @@ def evaluate_model(
 class RunFiles:
     """Metrics files of a run directory (JSONL + two CSVs), truncatable on resume."""
 
-    def __init__(self, run_dir: Path) -> None:
+    def __init__(self, run_dir: Path, env: str = "chemical") -> None:
         self.dir = run_dir
+        self.env = env
+        self.eval_cols = eval_columns(env)
         self.jsonl = run_dir / "metrics.jsonl"
         self.train_csv = run_dir / "train.csv"
         self.eval_csv = run_dir / "eval.csv"
 
     def start(self) -> None:
         self.jsonl.write_text("")
-        for path, cols in ((self.train_csv, TRAIN_COLUMNS), (self.eval_csv, EVAL_COLUMNS)):
+        for path, cols in ((self.train_csv, TRAIN_COLUMNS), (self.eval_csv, self.eval_cols)):
             with open(path, "w", newline="") as f:
                 csv.writer(f).writerow(cols)
 
@@ -315,7 +229,7 @@ class RunFiles:
                 if line.strip() and json.loads(line).get("step", 0) <= step
             ]
             self.jsonl.write_text("".join(x + "\n" for x in keep))
-        for path, cols in ((self.train_csv, TRAIN_COLUMNS), (self.eval_csv, EVAL_COLUMNS)):
+        for path, cols in ((self.train_csv, TRAIN_COLUMNS), (self.eval_csv, self.eval_cols)):
             rows = []
             if path.exists():
                 with open(path, newline="") as f:
@@ -331,7 +245,7 @@ class RunFiles:
         if rec["kind"] == "episode":
             self._csv(self.train_csv, TRAIN_COLUMNS, rec)
         elif rec["kind"] == "eval":
-            self._csv(self.eval_csv, EVAL_COLUMNS, flatten_eval(rec))
+            self._csv(self.eval_csv, self.eval_cols, flatten_eval(rec))
 
     @staticmethod
     def _csv(path: Path, cols: Sequence[str], rec: Mapping[str, Any]) -> None:
@@ -351,11 +265,7 @@ def flatten_eval(rec: Mapping[str, Any]) -> dict[str, Any]:
     for t, v in rec.get("downstream", {}).items():
         row[f"{t}/return"] = v["return"]
         row[f"{t}/success"] = v["success"]
-    model = rec.get("model") or {}
-    row["id/accuracy"] = (model.get("id") or {}).get("accuracy")
-    row["id/nll"] = (model.get("id") or {}).get("nll")
-    for t, v in (model.get("ood") or {}).items():
-        row[f"ood/{t}/accuracy"] = v.get("accuracy")
+    row.update(TASKS[rec.get("env", "chemical")].model_row(rec.get("model") or {}))
     row["train/return_recent"] = rec.get("train_return_recent")
     return row
 
@@ -376,23 +286,18 @@ def write_plots(run_dir: Path, files: RunFiles, spec: Any, last_model_eval: Any,
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
     if eps:
         axes[0].plot([e["step"] for e in eps], [e["return_mean"] for e in eps], lw=0.8)
-    axes[0].set_title("training return (n = 0)")
-    for t in ("test1", "test2", "test3"):
+    axes[0].set_title("training return")
+    for t in DOWNSTREAM_TASKS[files.env]:
         pts = [(e["step"], e[f"{t}/return"]) for e in evals if e.get(f"{t}/return") is not None]
         if pts:
             axes[1].plot(*zip(*pts), marker="o", label=t)
-        pts = [
-            (e["step"], e[f"ood/{t}/accuracy"])
-            for e in evals
-            if e.get(f"ood/{t}/accuracy") is not None
-        ]
+    glue = TASKS[files.env]
+    for col, label in glue.curves:
+        pts = [(e["step"], e[col]) for e in evals if e.get(col) is not None]
         if pts:
-            axes[2].plot(*zip(*pts), marker="o", label=f"OOD {t}")
-    pts = [(e["step"], e["id/accuracy"]) for e in evals if e.get("id/accuracy") is not None]
-    if pts:
-        axes[2].plot(*zip(*pts), marker="s", color="k", label="ID")
+            axes[2].plot(*zip(*pts), marker="o", label=label)
     axes[1].set_title("downstream return")
-    axes[2].set_title("prediction accuracy")
+    axes[2].set_title(glue.curves_title)
     for ax in axes:
         ax.set_xlabel("loop step")
         if ax.get_legend_handles_labels()[0]:
@@ -515,17 +420,17 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
     stride = int(cfg["env"]["seed_stride"])
 
     torch.manual_seed(seed)  # models draw their training noise from torch's default stream
-    glue = ChemicalTask(cfg)
+    glue = make_task(cfg)
     spec = glue.spec
     env = glue.make_env("train", E, noisy=False)
-    T = int(env.max_steps)
+    T = glue.episode_length(env)
     model = build_model(cfg["model"]["name"], spec, cfg["model"]["config"], str(device), seed)
-    files = RunFiles(run_dir)
+    files = RunFiles(run_dir, glue.name)
     rollout = model_rollout(model)
     planner = CEMPlanner(
         spec,
         rollout,
-        ChemicalReward(spec, match=glue.match("train")),
+        glue.reward("train"),
         CEMConfig.from_dict(cfg["cem"]),
         seed=seed + 1,
         device=device,
@@ -588,11 +493,12 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
         clock.add("checkpoint", m)
 
     t_start = time.time()
+    setting = cfg["env"]["rule"] if glue.name == "chemical" else glue.name
     bar = tqdm(
         total=total,
         initial=step,
         disable=not tr_cfg["progress"],
-        desc=f"{cfg['model']['name']}/{cfg['env']['rule']}/s{seed}",
+        desc=f"{cfg['model']['name']}/{setting}/s{seed}",
         unit="step",
         dynamic_ncols=True,
         file=sys.stderr,
@@ -611,7 +517,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
         ep_graphs = np.zeros((E, T, N, NM), bool)
         ep_ctx = np.zeros((E, T + 1), bool)
         s, g = _obs(obs)
-        ep_states[:, 0] = _clean(info, spec)
+        ep_states[:, 0] = glue.clean_states(obs, info)
         ep_ctx[:, 0] = np.asarray(info["local_context"], bool)
         ret = np.zeros(E)
         explored = 0
@@ -620,17 +526,17 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
         for t in range(T):
             m = clock.mark()
             if step < init:
-                a_idx = act_rng.integers(0, spec.action[0].n, E)
+                env_a, flat_a = glue.random_actions(act_rng, E)
             else:
                 model.eval()
                 res = planner.plan(s.to(device), g.to(device), deterministic=False)
-                a_idx = _np(res.indices[:, 0])
+                env_a, flat_a = glue.planned_actions(res)
                 explored += int(res.explored)
             m = clock.add("plan", m)
-            obs, r, term, trunc, info = env.step(a_idx)
+            obs, r, term, trunc, info = env.step(env_a)
             s, g = _obs(obs)
-            ep_states[:, t + 1] = _clean(info, spec)
-            ep_actions[:, t] = np.eye(Da, dtype=np.float32)[a_idx]
+            ep_states[:, t + 1] = glue.clean_states(obs, info)
+            ep_actions[:, t] = flat_a
             ep_graphs[:, t] = np.asarray(info["local_graph"], bool)
             ep_ctx[:, t + 1] = np.asarray(info["local_context"], bool)
             ret += np.asarray(r, float)
@@ -639,6 +545,12 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
                 buffer.add_episodes(ep_states, ep_actions, ep_graphs, ep_ctx)
                 final_success = float(np.mean(np.asarray(info["success"], bool)))
             if step >= init and opt is not None:
+                if updates == 0 and getattr(model, "normalizing", False):
+                    # scale the continuous variables from the warm-up data (once; restored
+                    # with the weights on --resume)
+                    rng = np.random.default_rng([seed, 5])
+                    fit = buffer.sample_transitions(20_000, False, "train", rng)
+                    model.fit_normalization(fit.state, fit.action, fit.next_state)
                 model.train()
                 for _ in range(tr_cfg["updates_per_step"]):
                     batch = buffer.sample_sequences(
@@ -680,11 +592,12 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
                 m = clock.mark()
                 model.eval()
                 down = evaluate_downstream(glue, model_rollout(model), cfg, device)
-                meval = evaluate_model(model, buffer, glue, cfg, step) if step > init else None
+                meval = glue.evaluate_model(model, buffer, cfg, step) if step > init else None
                 if meval is not None:
                     last_model_eval = meval
                 rec = {
                     "kind": "eval",
+                    "env": glue.name,
                     "step": step,
                     "n_samples": step * E,
                     "updates": updates,
@@ -735,7 +648,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
 
 # ---------------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description="FCDL model-based RL loop (Chemical).")
+    p = argparse.ArgumentParser(description="FCDL model-based RL loop (Chemical, Magnetic).")
     add_cli_args(p)
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     return p

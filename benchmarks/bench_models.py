@@ -89,7 +89,18 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=10)
     ap.add_argument("--models", default=",".join(MODEL_NAMES))
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "models.json"))
+    ap.add_argument(
+        "--malloc",
+        choices=("keep", "default"),
+        default="keep",
+        help="keep: fcdl_model.runtime.keep_freed_memory() as every entry point does; "
+        "default: glibc's defaults (fresh pages for large tensors)",
+    )
     args = ap.parse_args()
+    if args.malloc == "keep":
+        from fcdl_model.runtime import keep_freed_memory
+
+        keep_freed_memory()
     by_threads: dict[str, dict] = {}
     loads = {}
     for threads in [int(t) for t in args.threads.split(",")]:
@@ -116,6 +127,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "machine": platform.processor() or platform.machine(),
         "loadavg": loads,
+        "malloc": args.malloc,
         "note": "shared 2-core machine: other jobs ran during the measurement (see loadavg); "
         "min wall is the least disturbed repetition",
         "workload": {

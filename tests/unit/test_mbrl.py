@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 from fcdl_planner.config import ConfigError, load_config
-from fcdl_planner.mbrl import EVAL_COLUMNS, TRAIN_COLUMNS, main, train
+from fcdl_planner.mbrl import EVAL_COLUMNS, TRAIN_COLUMNS, eval_columns, main, train
 
 torch.set_num_threads(1)
 
@@ -105,6 +105,9 @@ def test_cli_resume_of_finished_run_is_a_no_op(tmp_path: Path, capsys) -> None:
         ("cem.num_elites=100", "cem.num_elites"),
         ("model.name=transformer", "model.name"),
         ("env.rule=full_tree", "env.rule"),
+        ("env.name=maze", "env.name"),
+        ("env.backend=bullet", "env.backend"),
+        ("env.test_tasks=[test]", "env.test_tasks"),  # a Magnetic task on Chemical
         ("train.init_steps=20000", "train.init_steps"),
         ("model.config=3", "model.config"),
         ("replay=5", "replay"),
@@ -132,3 +135,67 @@ def test_yaml_file_and_cli_errors(tmp_path: Path, capsys) -> None:
     assert cfg == load_config(None)  # the YAML file and the built-in defaults agree
     assert cfg["train"]["total_steps"] == 16100 and cfg["cem"]["num_candidates"] == 64
     assert load_config(None, ["model.name=ncd"], {"seed": 4})["seed"] == 4
+
+
+MAGNETIC_TINY = [
+    "env.name=magnetic",
+    "env.backend=mujoco",
+    "model.name=fcdl",
+    "model.config={feature_dim: 16, head_dims: [16, 16], vq_encode_dims: [16], codebook_size: 4}",
+    "model.batch_size=32",
+    "env.num_envs=2",
+    "env.num_test_envs=2",
+    "train.init_steps=50",
+    "train.test_freq=50",
+    "train.checkpoint_freq=50",
+    "train.eval_batch_size=32",
+    "train.ood_batch_size=64",
+    "train.progress=false",
+    "cem.num_candidates=16",
+    "cem.num_elites=8",
+    "cem.num_iters=2",
+    "torch_threads=1",
+]
+
+
+def test_magnetic_preset_and_model_defaults() -> None:
+    cfg = load_config(None, ["env.name=magnetic", "model.name=ncd"])
+    assert cfg["cem"]["horizon"] == 1 and cfg["cem"]["action_noise"] == 1e-4
+    assert cfg["env"]["test_tasks"] == ["test"] and cfg["train"]["total_steps"] == 5000
+    assert cfg["model"]["config"] == {"normalize": True, "learn_upper": True, "learn_action": True}
+    # explicit keys win over the preset and the model defaults
+    cfg = load_config(
+        None, ["env.name=magnetic", "cem.horizon=2", "model.config={normalize: false}"]
+    )
+    assert cfg["cem"]["horizon"] == 2 and cfg["model"]["config"]["normalize"] is False
+    default = Path(__file__).resolve().parents[2] / "ros_ws/src/fcdl_planner/config"
+    assert load_config(default / "mbrl_magnetic.yaml") == load_config(None, ["env.name=magnetic"])
+    assert load_config(None)["model"]["config"] == {}  # Chemical: no model defaults
+
+
+def test_magnetic_loop_runs_and_resumes_exactly(tmp_path: Path) -> None:
+    """The loop on Magnetic (raw-MuJoCo backend): continuous actions within bounds, the
+    Magnetic eval columns, the normalisation fitted once and restored on resume."""
+    full = tmp_path / "full"
+    summary = train(load_config(None, [*MAGNETIC_TINY, "train.total_steps=100"]), full)
+    assert summary["step"] == 100 and summary["updates"] == 50
+    with open(full / "eval.csv") as f:
+        assert next(csv.reader(f)) == eval_columns("magnetic")
+    rows = _rows(full / "eval.csv")
+    assert [r["step"] for r in rows] == ["50", "100"]
+    assert rows[0]["shd/magnetic"] == "" and float(rows[1]["shd/non_magnetic"]) >= 0
+    assert 0.0 <= float(rows[1]["test/return"]) <= 25.0
+    ptr = json.loads((full / "checkpoint.json").read_text())
+    from fcdl_model.checkpoint import load_checkpoint
+    from fcdl_model.replay import EpisodeReplayBuffer
+
+    model, _ = load_checkpoint(full / ptr["dir"] / "model.pt")
+    assert model.normalizing and float(model._in_scale[2]) != 1.0  # ball x was scaled
+    buf = EpisodeReplayBuffer.load(full / ptr["dir"] / "replay.npz")
+    acts = buf.sample_transitions(200, False).action
+    assert float(acts.abs().max()) <= 1.0 and float(acts.std()) > 0.1
+    part = tmp_path / "part"
+    train(load_config(None, [*MAGNETIC_TINY, "train.total_steps=75"]), part)
+    train(load_config(None, [*MAGNETIC_TINY, "train.total_steps=100"]), part, resume=True)
+    assert [r for r in _rows(part / "eval.csv") if r["step"] != "75"] == rows
+    assert _rows(part / "train.csv") == _rows(full / "train.csv")

@@ -406,3 +406,94 @@ def test_same_seed_same_parameters_and_loss(name: str) -> None:
     assert all(torch.equal(x, y) for x, y in zip(p1, p2))
     assert l1 == l2
     assert not all(torch.equal(x, y) for x, y in zip(p1, p3))
+
+
+# ---------------------------------------------------------------- continuous normalisation
+def _mixed_data(B: int, gen: torch.Generator) -> tuple[torch.Tensor, ...]:
+    """Mixed-spec transitions: p in metres around 5, moved by 5 mm * u; colours kept."""
+    spec = mixed_spec()
+    s, a = _random_inputs(spec, B, gen)
+    s[:, 3:5] = 5.0 + 0.2 * s[:, 3:5]
+    nxt = s.clone()
+    nxt[:, 3:5] = s[:, 3:5] + 5e-3 * a[:, :1]
+    return s, a, nxt
+
+
+@pytest.mark.parametrize("name", ["fcdl", "ncd", "oracle", "mlp"])
+def test_normalize_predicts_scaled_changes_in_data_units(name: str) -> None:
+    spec = mixed_spec()
+    s, a, nxt = _mixed_data(512, torch.Generator().manual_seed(0))
+    model = build_model(name, spec, {**SMALL[name], "normalize": True}, seed=0)
+    assert model.normalizing
+    model.fit_normalization(s, a, nxt)
+    assert torch.allclose(model._in_shift[3:5], s[:, 3:5].mean(0))
+    assert torch.allclose(model._in_scale[3:5], s[:, 3:5].std(0))
+    assert torch.equal(model._in_scale[:3], torch.ones(3))  # categorical columns unscaled
+    change_std = (nxt - s)[:, 3:5].std(0)  # above the floor of 1% of the input std
+    assert torch.allclose(model._delta_scale[3:5], change_std)
+    # the head's output is a change in units of delta_scale around the current position
+    mean, std = model.predict(s, a).params[1]
+    assert (mean - s[:, 3:5]).abs().max() < 20 * change_std.max()
+    assert torch.allclose(std, change_std.expand_as(std))
+    # ... so a few hundred updates learn a 5 mm motion that the raw loss barely sees
+    opt = model.make_optimizer()
+    for g in range(300):
+        s2, a2, n2 = _mixed_data(128, torch.Generator().manual_seed(100 + g))
+        model.train_step(SequenceBatch(s2, a2[:, None], n2[:, None]), opt)
+    st, at, nt = _mixed_data(256, torch.Generator().manual_seed(7))
+    err = (model.predict(st, at).mode() - nt)[:, 3:5].pow(2).mean()
+    assert err < 0.25 * (nt - st)[:, 3:5].pow(2).mean()  # beats "stays put" by 4x
+
+
+def test_normalize_is_a_no_op_without_continuous_state_and_round_trips(tmp_path) -> None:
+    from fcdl_model.checkpoint import load_checkpoint, save_checkpoint
+
+    chem = build_model("fcdl", chemical_spec(), {**SMALL["fcdl"], "normalize": True}, seed=0)
+    assert not chem.normalizing and "_in_shift" not in chem.state_dict()
+    spec = mixed_spec()
+    s, a, nxt = _mixed_data(256, torch.Generator().manual_seed(3))
+    model = build_model("fcdl", spec, {**SMALL["fcdl"], "normalize": True}, seed=0)
+    model.fit_normalization(s, a, nxt)
+    save_checkpoint(tmp_path / "m.pt", model)
+    loaded, _ = load_checkpoint(tmp_path / "m.pt")
+    for key in ("_in_shift", "_in_scale", "_delta_scale"):
+        assert torch.equal(getattr(loaded, key), getattr(model, key)), key
+    assert torch.equal(loaded.predict(s, a).mode(), model.predict(s, a).mode())
+
+
+# ---------------------------------------------------------------- eval table cache
+@pytest.mark.parametrize("name", ["fcdl", "oracle", "gnn"])
+def test_eval_tables_follow_weight_changes(name: str) -> None:
+    """Lookup tables kept between eval calls are rebuilt after an optimizer step (fused
+    Adam bumps no version counter), an in-place edit and load_state_dict."""
+    spec = chemical_spec()
+    model = build_model(name, spec, SMALL[name], seed=0)
+    twin = build_model(name, spec, SMALL[name], seed=0)
+    gen = torch.Generator().manual_seed(5)
+    s, a = _random_inputs(spec, 32, gen)
+
+    def agrees() -> bool:
+        twin.load_state_dict(model.state_dict())
+        twin._eval_tables = None  # a fresh cache: tables from the current weights
+        for mod in twin.modules():
+            mod._eval_tables = None
+        return torch.equal(model.predict(s, a).flat_params(), twin.predict(s, a).flat_params())
+
+    first = model.predict(s, a).flat_params()
+    assert torch.equal(model.predict(s, a).flat_params(), first)  # cached tables: same result
+    batch = SequenceBatch(s, torch.stack([a] * 2, 1), torch.stack([s] * 2, 1))
+    opt = model.make_optimizer()
+    model.train_step(batch, opt)
+    model.eval()
+    assert not torch.equal(model.predict(s, a).flat_params(), first) and agrees()
+    before = model.predict(s, a).flat_params()
+    for p in model.parameters():  # a step with no training-mode forward in between
+        p.grad = torch.ones_like(p)
+    opt.step()
+    assert not torch.equal(model.predict(s, a).flat_params(), before) and agrees()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(1.5)
+    assert agrees()
+    model.load_state_dict(build_model(name, spec, SMALL[name], seed=9).state_dict())
+    assert agrees()

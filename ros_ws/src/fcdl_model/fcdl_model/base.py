@@ -400,7 +400,7 @@ class DynamicsModel(nn.Module):
 
     def predict(self, state: Tensor, action: Tensor) -> Prediction:
         """One-step prediction in eval mode (no gradient) with the code/graph used."""
-        with self._evaluating():
+        with self._evaluating(), self._shared_tables():
             out = self._forward(self._inputs(state, action), train=False)
             return self._to_prediction(out, state.shape[0], state.device)
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -36,6 +36,7 @@ import torch.nn.functional as Fn
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor, nn
 
+from . import table_cache
 from .base import exact_one_hot
 
 
@@ -335,15 +336,11 @@ class MaskedBlock(nn.Module):
         out = Fn.embedding_bag(ixb.reshape(bags * B, -1), tab, mode="sum", per_sample_weights=w)
         return out.view(bags, B, -1)
 
-    @contextlib.contextmanager
-    def shared_tables(self) -> Iterator[None]:
-        """Compute the lookup tables once for several calls with unchanged parameters
-        (the steps of one roll-out); gradients from every step flow through them."""
-        self._cache = {}
-        try:
-            yield
-        finally:
-            self._cache = None
+    def shared_tables(self) -> contextlib.AbstractContextManager[None]:
+        """Compute the lookup tables once for several calls with unchanged parameters: the
+        steps of one training call (gradients from every step flow through them), or every
+        evaluation call until the weights change (:mod:`fcdl_model.table_cache`)."""
+        return table_cache.shared_tables(self)
 
     def _group_cols(self, mask: Tensor, gi: int) -> Tensor:
         """Mask columns of group ``gi`` (last dim)."""

@@ -362,6 +362,9 @@ class ModelNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (``model_node``)."""
+    from .runtime import keep_freed_memory
+
+    keep_freed_memory()
     return run_node(ModelNode, args)
 
 

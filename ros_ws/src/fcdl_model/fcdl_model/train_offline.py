@@ -417,7 +417,9 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
 
     from . import build_model
     from .checkpoint import load_checkpoint, save_checkpoint
+    from .runtime import keep_freed_memory
 
+    keep_freed_memory()
     t_start = time.time()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

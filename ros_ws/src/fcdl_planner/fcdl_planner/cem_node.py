@@ -205,6 +205,9 @@ def run_in_process(
     """The closed loop of sim_node + model_node + cem_node without ROS: episode returns.
 
     ``on_step(record, planner_output)`` sees every state that gets an action."""
+    from fcdl_model.runtime import keep_freed_memory
+
+    keep_freed_memory()
     core = SimCore(SimConfig(**{**sim.__dict__, "max_episodes": episodes}))
     spec = core.spec
     agent = Agent.build(spec, InProcessRollout(model, spec), cem, seed, deterministic)
@@ -358,6 +361,9 @@ class CemNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point (``cem_node``)."""
+    from fcdl_model.runtime import keep_freed_memory
+
+    keep_freed_memory()  # the in-process backend runs the model here
     return run_node(CemNode, args)
 
 

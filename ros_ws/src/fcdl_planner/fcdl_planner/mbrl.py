@@ -397,8 +397,10 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
     """Run (or resume) the MBRL loop of ``cfg`` in ``run_dir``; returns the final summary."""
     from fcdl_model import build_model
     from fcdl_model.replay import EpisodeReplayBuffer
+    from fcdl_model.runtime import keep_freed_memory
     from tqdm import tqdm
 
+    keep_freed_memory()
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     ckpt = _latest_checkpoint(run_dir) if resume else None
     if resume and (run_dir / "config.yaml").exists():

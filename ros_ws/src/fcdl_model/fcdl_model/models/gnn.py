@@ -15,13 +15,13 @@ Chemical) instead of once per sample and pair, and each sample's messages are ga
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as Fn
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor, nn
 
+from .. import table_cache
 from ..base import DynamicsModel, StepOutput, exact_one_hot
 from ..config import GNNConfig
 from .common import default_linear
@@ -103,14 +103,10 @@ class GNNModel(DynamicsModel):
                 x = torch.relu(x)
         return emb_tab, x
 
-    @contextlib.contextmanager
-    def shared_tables(self) -> Iterator[None]:
-        """Reuse the edge table across the steps of one loss / roll-out call."""
-        self._cache = {}
-        try:
-            yield
-        finally:
-            self._cache = None
+    def shared_tables(self) -> contextlib.AbstractContextManager[None]:
+        """Reuse the edge table across the steps of one loss call, or across evaluation
+        calls until the weights change (:mod:`fcdl_model.table_cache`)."""
+        return table_cache.shared_tables(self)
 
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
         c, N = self.config, self.N

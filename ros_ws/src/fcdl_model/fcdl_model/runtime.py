@@ -1,0 +1,39 @@
+"""Process-level settings for fast CPU inference and training.
+
+glibc serves allocations above its mmap threshold (128 KiB, raised only as large chunks are
+freed) with fresh pages from the kernel, so every new ``[10, 640, 128]`` activation of a
+forward pass pays page faults; on this project's models that is ~35% of a 640-row
+prediction in a fresh process. :func:`keep_freed_memory` keeps large blocks in the heap
+instead (the memory is reused by the next call and not returned to the system).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import sys
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+_LIMIT = 1 << 30  # blocks up to 1 GiB come from the heap; free memory is kept up to 1 GiB
+_done = False
+
+
+def keep_freed_memory() -> bool:
+    """Raise glibc's mmap and trim thresholds for this process (idempotent).
+
+    Returns whether the setting is active (False off Linux/glibc, where it is a no-op).
+    """
+    global _done
+    if _done:
+        return True
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        ok = libc.mallopt(_M_MMAP_THRESHOLD, _LIMIT) == 1
+        ok = ok and libc.mallopt(_M_TRIM_THRESHOLD, _LIMIT) == 1
+    except (OSError, AttributeError):  # not glibc (musl, macOS)
+        return False
+    _done = ok
+    return ok

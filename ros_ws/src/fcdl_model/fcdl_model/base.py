@@ -91,6 +91,11 @@ class Prediction:
 
     def mode(self) -> Tensor:
         """Most likely next state, flat ``[B, Ds]`` (one-hot argmax / Gaussian mean)."""
+        n = {v.n if v.kind == "categorical" else -1 for v in self.spec.state}
+        if len(n) == 1 and -1 not in n and len(self.params) > 1:  # all categorical, one n
+            logits = torch.stack([p[0] for p in self.params], dim=1)  # [B, N, n]
+            hot = Fn.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
+            return hot.reshape(logits.shape[0], -1)
         parts = []
         for var, p in zip(self.spec.state, self.params):
             if var.kind == "categorical":
@@ -199,6 +204,7 @@ class DynamicsModel(nn.Module):
         self._gen_device: torch.device | None = None
         # saved with the weights so that a resumed training run draws the same noise
         self.register_buffer("_rng_state", torch.zeros(0, dtype=torch.uint8))
+        self._row_keys: RowKeys | None = None  # built on first use, on the inputs' device
         self._cont_state = [
             sl for v, sl in zip(spec.state, spec.state_slices()) if v.kind == "continuous"
         ]
@@ -468,7 +474,10 @@ class DynamicsModel(nn.Module):
         B = inputs.shape[0]
         if B < 2:
             return self._forward(inputs, train=False), None
-        key = _row_keys(self.spec, inputs)
+        keyer = self._row_keys
+        if keyer is None or (keyer.ok and keyer.block.device != inputs.device):
+            keyer = self._row_keys = RowKeys(self.spec, inputs.device)
+        key = keyer(inputs)
         if key is not None:
             uniq, inverse = torch.unique(key, return_inverse=True)
             if uniq.shape[0] == B:
@@ -508,34 +517,40 @@ class DynamicsModel(nn.Module):
         return logs
 
 
-def _row_keys(spec: FactoredSpec, inputs: Tensor) -> Tensor | None:
-    """Integer key per row for all-categorical one-hot inputs (None otherwise)."""
-    variables = list(spec.state) + list(spec.action)
-    if any(v.kind != "categorical" for v in variables):
-        return None
-    total = 1
-    for v in variables:
-        total *= v.n
-    if total >= 2**62 or not exact_one_hot_blocks(spec, inputs):
-        return None
-    key = torch.zeros(inputs.shape[0], dtype=torch.long, device=inputs.device)
-    start = 0
-    for v in variables:
-        key = key * v.n + inputs[:, start : start + v.n].argmax(-1)
-        start += v.n
-    return key
+class RowKeys:
+    """Integer key per row of all-categorical flat inputs (state then action), computed with
+    a few whole-batch ops: ``None`` when a variable is continuous, the key space exceeds
+    int64, or a row is not exactly one-hot in every block."""
 
+    def __init__(self, spec: FactoredSpec, device: torch.device) -> None:
+        variables = list(spec.state) + list(spec.action)
+        self.ok = all(v.kind == "categorical" for v in variables)
+        total = 1
+        for v in variables:
+            total *= v.n if v.kind == "categorical" else 1
+        self.ok = self.ok and total < 2**62
+        if not self.ok:
+            return
+        width = sum(v.n for v in variables)
+        block = torch.zeros(width, len(variables))
+        cls = torch.zeros(width)
+        mult = torch.ones(len(variables), dtype=torch.long)
+        start = 0
+        for k, v in enumerate(variables):
+            block[start : start + v.n, k] = 1.0
+            cls[start : start + v.n] = torch.arange(v.n, dtype=torch.float32)
+            start += v.n
+        for k in range(len(variables) - 2, -1, -1):  # mixed radix, first variable most significant
+            mult[k] = mult[k + 1] * variables[k + 1].n
+        self.block = block.to(device)
+        self.cls_block = (cls[:, None] * block).to(device)
+        self.mult = mult.to(device)
 
-def exact_one_hot_blocks(spec: FactoredSpec, inputs: Tensor) -> bool:
-    """True when every categorical block of flat inputs (state then action) is one-hot."""
-    binary = bool(((inputs == 0) | (inputs == 1)).all())
-    if not binary:
-        return False
-    start = 0
-    for v in list(spec.state) + list(spec.action):
-        if v.kind == "categorical" and not bool(
-            (inputs[:, start : start + v.n].sum(-1) == 1).all()
-        ):
-            return False
-        start += v.width
-    return True
+    def __call__(self, inputs: Tensor) -> Tensor | None:
+        if not self.ok or not bool(((inputs == 0) | (inputs == 1)).all()):
+            return None
+        x = inputs.float()
+        if not bool((x @ self.block == 1).all()):
+            return None
+        idx = (x @ self.cls_block).round_().long()  # the class of every block
+        return (idx * self.mult).sum(-1)

@@ -45,14 +45,14 @@ def _checkpoint(tmp: Path, config: dict | None, name: str) -> Path:
     return save_checkpoint(tmp / f"{name}.pt", model)
 
 
-def in_process_rate(ckpt: Path, episodes: int, dedup: bool = False) -> dict:
+def in_process_rate(ckpt: Path, episodes: int, dedup: bool = False, threads: int = 1) -> dict:
     import torch
     from fcdl_model.checkpoint import load_checkpoint
     from fcdl_planner.cem import CEMConfig
     from fcdl_planner.cem_node import run_in_process
     from fcdl_sim.ros.sim_core import SimConfig
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     model, _ = load_checkpoint(ckpt)
     run_in_process(SimConfig(), model, CEMConfig(dedup=dedup), seed=0, episodes=1)  # warm-up
     t0 = time.perf_counter()
@@ -62,7 +62,9 @@ def in_process_rate(ckpt: Path, episodes: int, dedup: bool = False) -> dict:
             "returns": returns}  # fmt: skip
 
 
-def ros_rate(ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = False) -> dict:
+def ros_rate(
+    ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = False, threads: int = 1
+) -> dict:
     from fcdl_sim.ros.mcap_io import iter_decoded
     from fcdl_sim.tools.launch_graph import Graph
 
@@ -70,7 +72,8 @@ def ros_rate(ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = Fals
     g = Graph(log_dir=tmp / f"{ckpt.stem}_logs", env=env)
     try:
         g.start("recorder", {"output": str(mcap)})
-        g.start("model_node", {"checkpoint": str(ckpt), "min_lcg_subscribers": "1"})
+        g.start("model_node", {"checkpoint": str(ckpt), "min_lcg_subscribers": "1",
+                               "torch_threads": str(threads)})  # fmt: skip
         g.start("cem_node", {"min_subscribers": "3", "dedup": "true" if dedup else "false"})
         sim = g.start("sim_node", {"max_episodes": str(episodes), "min_subscribers": "3",
                                    "seed": "1"})  # fmt: skip
@@ -168,6 +171,12 @@ def main(argv: list[str] | None = None) -> int:
         help="CEM with the planner memo (unique rows, one /rollout call per horizon step)",
     )
     ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads of the model (model_node's torch_threads; in-process the same)",
+    )
+    ap.add_argument(
         "--work-dir",
         default=str(ROOT / "runs" / "bench_ros"),
         help="checkpoints, MCAP logs and process logs of the runs",
@@ -187,8 +196,8 @@ def main(argv: list[str] | None = None) -> int:
             for rep in range(args.repeats):  # interleaved, so both see similar machine load
                 print(f"[bench_ros] {name}: in-process, then over ROS ({rep + 1}/{args.repeats})",
                       flush=True)  # fmt: skip
-                inprocs.append(in_process_rate(ckpt, args.episodes, args.dedup))
-                roses.append(ros_rate(ckpt, args.episodes, tmp, env, args.dedup))
+                inprocs.append(in_process_rate(ckpt, args.episodes, args.dedup, args.threads))
+                roses.append(ros_rate(ckpt, args.episodes, tmp, env, args.dedup, args.threads))
             inproc, ros = _median_run(inprocs), _median_run(roses)
             results["closed_loop"][name] = {
                 "ros": ros, "in_process": inproc,
@@ -209,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         "env": "chemical full_fork train",
         "cem": f"H=3 C=64 K=32 iters=5, dedup {'on' if args.dedup else 'off'}",
         "episodes": args.episodes, "repeats": args.repeats, "hz": "median of the repeats",
-        "torch_threads": 1, "model": "untrained (speed only)",
+        "torch_threads": args.threads, "model": "untrained (speed only)",
     }  # fmt: skip
     results["machine"] = {
         "cpus": os.cpu_count(), "python": platform.python_version(),

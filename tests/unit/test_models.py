@@ -495,5 +495,26 @@ def test_eval_tables_follow_weight_changes(name: str) -> None:
         for p in model.parameters():
             p.mul_(1.5)
     assert agrees()
+    saved = {k for k, _ in model.named_buffers() if k in model.state_dict()}
+    with torch.no_grad():  # buffers too: the codebook (EMA) and BatchNorm statistics
+        for k, b in model.named_buffers():
+            if k in saved and b.is_floating_point():
+                b.mul_(1.25)
+    assert agrees()
     model.load_state_dict(build_model(name, spec, SMALL[name], seed=9).state_dict())
     assert agrees()
+
+
+def test_weights_key_sees_parameters_buffers_and_optimizer_steps() -> None:
+    from fcdl_model.table_cache import weights_key
+
+    model = build_model("fcdl", chemical_spec(), SMALL["fcdl"], seed=0)
+    key = weights_key(model)
+    assert weights_key(model) == key
+    with torch.no_grad():
+        model.codebook.embed.mul_(2.0)  # a buffer (EMA codebook), changed in place
+    assert weights_key(model) != key
+    key = weights_key(model)
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=0.1)  # any optimizer
+    opt.step()
+    assert weights_key(model) != key

@@ -4,13 +4,14 @@ Training calls (gradient enabled or training mode) share tables across the steps
 call only. Evaluation calls (eval mode, no gradient: planner roll-outs, the model node's
 services) keep them between calls under a key that changes whenever the weights may have:
 any optimizer step anywhere (a global post-step hook; fused Adam does not bump tensor
-version counters), an in-place write to a parameter (its version counter, e.g.
-``load_state_dict``) or a move to other storage (``data_ptr``).
+version counters), an in-place write to a parameter or buffer (its version counter, e.g.
+``load_state_dict`` or a codebook EMA update) or a move to other storage (``data_ptr``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -30,11 +31,9 @@ register_optimizer_step_post_hook(_count_step)
 
 
 def weights_key(module: nn.Module) -> tuple:
-    """A key that differs whenever ``module``'s parameters may have changed."""
-    return (
-        _optimizer_steps,
-        tuple((p.data_ptr(), p._version, p.dtype) for p in module.parameters()),
-    )
+    """A key that differs whenever ``module``'s parameters or buffers may have changed."""
+    tensors = itertools.chain(module.parameters(), module.buffers())
+    return (_optimizer_steps, tuple((t.data_ptr(), t._version, t.dtype) for t in tensors))
 
 
 @contextlib.contextmanager

@@ -9,11 +9,14 @@ commit_coef * commitment MSE; averaged over the roll-out steps by the base class
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 import torch.nn.functional as Fn
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor
 
+from .. import table_cache
 from ..base import DynamicsModel, StepOutput
 from ..config import FCDLConfig
 from ..graph import EdgeStructure, gumbel_sigmoid_hard, threshold_mask
@@ -59,6 +62,7 @@ class FCDLModel(DynamicsModel):
         )
         self.edges = EdgeStructure(self.N, self.M, c.learn_upper, c.learn_action)
         self.decoder = bn_mlp(c.code_dim, list(c.vq_decode_dims), self.edges.num_learned, gen)
+        self._cache: dict | None = None  # set by shared_tables()
 
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
         c = self.config
@@ -70,21 +74,29 @@ class FCDLModel(DynamicsModel):
             mask = gumbel_sigmoid_hard(logits, c.mask_tau, self.generator())
             probs = torch.sigmoid(logits)
             adjacency = mask.detach() > 0.5
-        else:
-            code_logits = self.edges(self.decoder(self.codebook.embed.t()))  # [K, N, N+M]
-            logits = code_logits[z]
-            mask = threshold_mask(logits)
-            probs = torch.sigmoid(logits)
+        else:  # per-code masks, decoded once per weights (kept across eval calls)
+            cache = self._cache
+            code_masks = None if cache is None else cache.get("code_masks")
+            if code_masks is None:
+                code_logits = self.edges(self.decoder(self.codebook.embed.t()))  # [K, N, N+M]
+                code_masks = threshold_mask(code_logits)
+                if cache is not None:
+                    cache["code_masks"] = code_masks
+            mask = code_masks[z]
             adjacency = mask > 0.5
         label = None
         if c.code_labeling:
             label = Fn.one_hot(z, c.codebook_size).to(inputs.dtype)
         params = self.block.heads(feats, mask, label)
-        aux = {
-            "reg": (c.reg_coef, probs.mean()),
-            "commit": (c.commit_coef, commit),
-        }
+        aux = {"commit": (c.commit_coef, commit)}
+        if train:  # the sparsity term is a training loss only
+            aux["reg"] = (c.reg_coef, probs.mean())
         return StepOutput(params, aux, z, adjacency)
+
+    def shared_tables(self) -> contextlib.AbstractContextManager[None]:
+        """Keep the decoded per-code masks across evaluation calls until the weights (or the
+        codebook) change (:mod:`fcdl_model.table_cache`)."""
+        return table_cache.shared_tables(self)
 
     @torch.no_grad()
     def code_graphs(self) -> tuple[Tensor, Tensor]:

@@ -205,6 +205,9 @@ class DynamicsModel(nn.Module):
         # saved with the weights so that a resumed training run draws the same noise
         self.register_buffer("_rng_state", torch.zeros(0, dtype=torch.uint8))
         self._row_keys: RowKeys | None = None  # built on first use, on the inputs' device
+        # module lists cached on first use (the structure does not change after __init__)
+        self._table_modules: list[nn.Module] | None = None
+        self._all_modules: list[nn.Module] | None = None
         self._cont_state = [
             sl for v, sl in zip(spec.state, spec.state_slices()) if v.kind == "continuous"
         ]
@@ -250,13 +253,19 @@ class DynamicsModel(nn.Module):
 
     @contextlib.contextmanager
     def _evaluating(self) -> Iterator[None]:
-        was_training = self.training
-        self.eval()
+        """Eval mode and no gradient for the duration; each module's mode is restored."""
+        if self._all_modules is None:
+            self._all_modules = list(self.modules())
+        modes = [m.training for m in self._all_modules]
+        if any(modes):
+            self.eval()
         try:
             with torch.no_grad():
                 yield
         finally:
-            self.train(was_training)
+            if any(modes):
+                for m, mode in zip(self._all_modules, modes):
+                    m.training = mode
 
     def _inputs(self, state: Tensor, action: Tensor) -> Tensor:
         return torch.cat([state, action], dim=-1)
@@ -373,11 +382,18 @@ class DynamicsModel(nn.Module):
         return total, logs
 
     def _shared_tables(self) -> contextlib.ExitStack:
-        """Let every masked block reuse its lookup tables across the steps of one call."""
+        """Let every module with lookup tables reuse them across the steps of one call (and,
+        in evaluation, across calls: :mod:`fcdl_model.table_cache`)."""
+        from .table_cache import weights_key
+
+        if self._table_modules is None:
+            self._table_modules = [m for m in self.modules() if hasattr(m, "shared_tables")]
+        key = None
+        if self._table_modules and not self.training and not torch.is_grad_enabled():
+            key = weights_key(self)  # once per call, for every module below
         stack = contextlib.ExitStack()
-        for mod in self.modules():
-            if hasattr(mod, "shared_tables"):
-                stack.enter_context(mod.shared_tables())
+        for mod in self._table_modules:
+            stack.enter_context(mod.shared_tables(key))
         return stack
 
     def _sample_next(self, params: list[tuple[Tensor, ...]]) -> Tensor:

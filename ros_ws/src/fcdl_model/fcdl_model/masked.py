@@ -336,11 +336,11 @@ class MaskedBlock(nn.Module):
         out = Fn.embedding_bag(ixb.reshape(bags * B, -1), tab, mode="sum", per_sample_weights=w)
         return out.view(bags, B, -1)
 
-    def shared_tables(self) -> contextlib.AbstractContextManager[None]:
+    def shared_tables(self, key: tuple | None = None) -> contextlib.AbstractContextManager[None]:
         """Compute the lookup tables once for several calls with unchanged parameters: the
         steps of one training call (gradients from every step flow through them), or every
         evaluation call until the weights change (:mod:`fcdl_model.table_cache`)."""
-        return table_cache.shared_tables(self)
+        return table_cache.shared_tables(self, key)
 
     def _group_cols(self, mask: Tensor, gi: int) -> Tensor:
         """Mask columns of group ``gi`` (last dim)."""

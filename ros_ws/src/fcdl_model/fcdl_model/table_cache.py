@@ -32,18 +32,26 @@ register_optimizer_step_post_hook(_count_step)
 
 def weights_key(module: nn.Module) -> tuple:
     """A key that differs whenever ``module``'s parameters or buffers may have changed."""
-    tensors = itertools.chain(module.parameters(), module.buffers())
-    return (_optimizer_steps, tuple((t.data_ptr(), t._version, t.dtype) for t in tensors))
+    tensors = itertools.chain.from_iterable(
+        itertools.chain(m._parameters.values(), m._buffers.values()) for m in module.modules()
+    )
+    return (
+        _optimizer_steps,
+        tuple((t.data_ptr(), t._version, t.dtype) for t in tensors if t is not None),
+    )
 
 
 @contextlib.contextmanager
-def shared_tables(module: nn.Module) -> Iterator[None]:
-    """Set ``module._cache`` to the dict its forward stores tables in, for the duration."""
+def shared_tables(module: nn.Module, key: tuple | None = None) -> Iterator[None]:
+    """Set ``module._cache`` to the dict its forward stores tables in, for the duration.
+
+    ``key``: a :func:`weights_key` already computed for an enclosing module (which covers
+    ``module``'s tensors), so that one call computes it once."""
     if module.training or torch.is_grad_enabled():
         module._eval_tables = None
         module._cache = {}
     else:
-        key = weights_key(module)
+        key = weights_key(module) if key is None else key
         kept = getattr(module, "_eval_tables", None)
         if kept is None or kept[0] != key:
             kept = (key, {})

@@ -93,10 +93,10 @@ class FCDLModel(DynamicsModel):
             aux["reg"] = (c.reg_coef, probs.mean())
         return StepOutput(params, aux, z, adjacency)
 
-    def shared_tables(self) -> contextlib.AbstractContextManager[None]:
+    def shared_tables(self, key: tuple | None = None) -> contextlib.AbstractContextManager[None]:
         """Keep the decoded per-code masks across evaluation calls until the weights (or the
         codebook) change (:mod:`fcdl_model.table_cache`)."""
-        return table_cache.shared_tables(self)
+        return table_cache.shared_tables(self, key)
 
     @torch.no_grad()
     def code_graphs(self) -> tuple[Tensor, Tensor]:

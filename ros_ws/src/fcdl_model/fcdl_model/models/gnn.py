@@ -103,10 +103,10 @@ class GNNModel(DynamicsModel):
                 x = torch.relu(x)
         return emb_tab, x
 
-    def shared_tables(self) -> contextlib.AbstractContextManager[None]:
+    def shared_tables(self, key: tuple | None = None) -> contextlib.AbstractContextManager[None]:
         """Reuse the edge table across the steps of one loss call, or across evaluation
         calls until the weights change (:mod:`fcdl_model.table_cache`)."""
-        return table_cache.shared_tables(self)
+        return table_cache.shared_tables(self, key)
 
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
         c, N = self.config, self.N

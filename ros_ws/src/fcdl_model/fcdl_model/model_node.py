@@ -11,6 +11,7 @@ observed transitions and writes periodic atomic checkpoints (``checkpoint_out``)
 
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
 from pathlib import Path
 
@@ -119,6 +120,7 @@ class ModelNode(Node):
         self.learned: set[tuple[int, int]] = set()
         self.published = 0
         self.requests = {"predict": 0, "rollout": 0, "rejected": 0}
+        self.rollout_seconds = 0.0  # time inside the /rollout callback (parse, model, reply)
         self.rng = np.random.default_rng(int(p["model_seed"]))
         self.buffer: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.updates = 0
@@ -222,6 +224,7 @@ class ModelNode(Node):
     def _on_rollout(self, request: Rollout.Request, response: Rollout.Response):
         if self.model is None or self.spec is None:
             return self._reject(response, "no model yet (waiting for /env_spec)")
+        t0 = time.perf_counter()
         try:
             s, a = serve.parse_rollout(self.spec, request.batch_size, request.horizon,
                                        request.states, request.actions)  # fmt: skip
@@ -236,6 +239,7 @@ class ModelNode(Node):
         response.states = as_array(ans.states, np.float32)
         response.codes = as_array(ans.codes, np.int32)
         response.adjacency = ans.adjacency.tolist()
+        self.rollout_seconds += time.perf_counter() - t0
         return response
 
     # ----------------------------------------------------------------- observations
@@ -354,7 +358,9 @@ class ModelNode(Node):
         if self.optimizer is not None and self.p["checkpoint_out"] and self.updates:
             atomic_save(self.model, Path(self.p["checkpoint_out"]))
         print(
-            f"[model_node] served {self.requests}; published {self.published} LCGs; "
+            f"[model_node] served {self.requests} "
+            f"({1e3 * self.rollout_seconds / max(1, self.requests['rollout']):.1f} ms per "
+            f"/rollout in the callback); published {self.published} LCGs; "
             f"{self.updates} updates",
             flush=True,
         )

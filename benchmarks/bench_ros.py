@@ -183,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     import domain_coordinator
+    from fcdl_model.runtime import keep_freed_memory
+
+    keep_freed_memory()  # as in the nodes (model_node, cem_node), for the in-process numbers
 
     load0 = os.getloadavg()
     results: dict = {"closed_loop": {}}

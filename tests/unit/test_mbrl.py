@@ -137,24 +137,13 @@ def test_yaml_file_and_cli_errors(tmp_path: Path, capsys) -> None:
     assert load_config(None, ["model.name=ncd"], {"seed": 4})["seed"] == 4
 
 
+# the Chemical TINY run with a small FCDL on Magnetic's raw-MuJoCo backend
 MAGNETIC_TINY = [
+    *(x for x in TINY if not x.startswith(("model.name", "model.config", "env.test_tasks"))),
     "env.name=magnetic",
     "env.backend=mujoco",
     "model.name=fcdl",
     "model.config={feature_dim: 16, head_dims: [16, 16], vq_encode_dims: [16], codebook_size: 4}",
-    "model.batch_size=32",
-    "env.num_envs=2",
-    "env.num_test_envs=2",
-    "train.init_steps=50",
-    "train.test_freq=50",
-    "train.checkpoint_freq=50",
-    "train.eval_batch_size=32",
-    "train.ood_batch_size=64",
-    "train.progress=false",
-    "cem.num_candidates=16",
-    "cem.num_elites=8",
-    "cem.num_iters=2",
-    "torch_threads=1",
 ]
 
 

@@ -320,18 +320,34 @@ class MaskedBlock(nn.Module):
         start + width`` viewed as ``bags`` blocks (heads) of ``width / bags``:
         ``out[bag, b] = sum_i weights[bag, b, i] * table_i[class_bi, bag block]``.
         Returns ``[B, width]`` for one bag, else ``[bags, B, width / bags]``."""
-        idx, rows, offset = [], [], 0
-        for cls, table, _ in lookups:
-            g, c = table.shape[0], table.shape[1]
-            idx.append(cls + offset + c * torch.arange(g, device=cls.device))
-            rows.append(table[..., start : start + width].reshape(g * c, bags, -1))
-            offset += g * c
-        ix = idx[0] if len(idx) == 1 else torch.cat(idx, dim=1)  # [B, G]
-        tab = rows[0] if len(rows) == 1 else torch.cat(rows, dim=0)  # [C, bags, w]
+        key = ("lookup", start, width, bags, tuple(gi for _, _, gi in lookups))
+        cache = self._cache
+        prepared = None if cache is None else cache.get(key)
+        if prepared is None:  # row offsets and the stacked table (fixed while tables are)
+            offs, rows, offset = [], [], 0
+            for cls, table, _ in lookups:
+                g, c = table.shape[0], table.shape[1]
+                offs.append(offset + c * torch.arange(g, device=cls.device))
+                rows.append(table[..., start : start + width].reshape(g * c, bags, -1))
+                offset += g * c
+            tab = rows[0] if len(rows) == 1 else torch.cat(rows, dim=0)  # [C, bags, w]
+            if bags == 1:
+                tab = tab[:, 0]
+            else:
+                tab = tab.permute(1, 0, 2).reshape(bags * offset, -1)
+                offs = [
+                    o[None] + offset * torch.arange(bags, device=o.device)[:, None] for o in offs
+                ]
+            prepared = (offs, tab)
+            if cache is not None:
+                cache[key] = prepared
+        offs, tab = prepared
         if bags == 1:
-            return Fn.embedding_bag(ix, tab[:, 0], mode="sum", per_sample_weights=None)
-        tab = tab.permute(1, 0, 2).reshape(bags * offset, -1)
-        ixb = ix[None] + offset * torch.arange(bags, device=ix.device)[:, None, None]
+            idx = [cls + o for (cls, _, _), o in zip(lookups, offs)]
+            ix = idx[0] if len(idx) == 1 else torch.cat(idx, dim=1)  # [B, G]
+            return Fn.embedding_bag(ix, tab, mode="sum", per_sample_weights=None)
+        idx = [cls[None] + o[:, None, :] for (cls, _, _), o in zip(lookups, offs)]
+        ixb = idx[0] if len(idx) == 1 else torch.cat(idx, dim=2)  # [bags, B, G]
         w = None if weights is None else weights.reshape(bags * B, -1)
         out = Fn.embedding_bag(ixb.reshape(bags * B, -1), tab, mode="sum", per_sample_weights=w)
         return out.view(bags, B, -1)

@@ -518,3 +518,12 @@ def test_weights_key_sees_parameters_buffers_and_optimizer_steps() -> None:
     opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=0.1)  # any optimizer
     opt.step()
     assert weights_key(model) != key
+
+
+def test_command_line_values_read_exponents_as_numbers() -> None:
+    from fcdl_model.config import parse_value
+
+    assert parse_value("1e-3") == 1e-3 and parse_value("-2E+1") == -20.0
+    assert parse_value("{lr: 1e-4, dims: [128, 1e2]}") == {"lr": 1e-4, "dims": [128, 100.0]}
+    assert parse_value("true") is True and parse_value("abc") == "abc"
+    assert parse_value("[1, 2]") == [1, 2] and parse_value("1e") == "1e"

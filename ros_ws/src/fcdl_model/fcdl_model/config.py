@@ -6,13 +6,35 @@ accepts plain dicts (YAML/JSON) and rejects unknown keys, wrong types and bad ra
 
 from __future__ import annotations
 
+import re
 import typing
 from dataclasses import dataclass, fields
 from typing import Any
 
+import yaml
+
 
 class ConfigError(ValueError):
     """Invalid model configuration; the message names the key."""
+
+
+_FLOAT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+$")
+
+
+def parse_value(raw: str) -> Any:
+    """A command-line value parsed as YAML, except that exponent numbers without a dot
+    (``1e-3``, which YAML 1.1 reads as a string) are floats, also inside lists/mappings."""
+    return _exponents_as_floats(yaml.safe_load(raw))
+
+
+def _exponents_as_floats(value: Any) -> Any:
+    if isinstance(value, str) and _FLOAT.match(value.strip()):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: _exponents_as_floats(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_exponents_as_floats(v) for v in value]
+    return value
 
 
 # Per-env model defaults, applied for keys a configuration does not set. Magnetic: the whole

@@ -49,7 +49,7 @@ import yaml
 
 from . import metrics as M
 from . import plots
-from .config import ConfigError, env_model_defaults
+from .config import ConfigError, env_model_defaults, parse_value
 from .magnetic_eval import (
     collect_magnetic,
     evaluate_magnetic,
@@ -115,7 +115,7 @@ def parse_set(items: Sequence[str]) -> dict[str, dict[str, Any]]:
         if "." not in key:
             raise ConfigError(f"--set {item!r}: key must be section.key (e.g. train.lr)")
         section, name = key.split(".", 1)
-        out.setdefault(section.strip(), {})[name.strip()] = yaml.safe_load(raw)
+        out.setdefault(section.strip(), {})[name.strip()] = parse_value(raw)
     return out
 
 

@@ -214,7 +214,7 @@ def load_config(
     """Defaults <- env preset (:data:`ENV_PRESETS`, for the env the sources name) <- YAML file
     <- ``updates`` (nested dict) <- ``overrides`` (``a.b=value``); then the env's model
     defaults (``fcdl_model.config.env_model_defaults``) fill keys ``model.config`` lacks."""
-    from fcdl_model.config import env_model_defaults
+    from fcdl_model.config import env_model_defaults, parse_value
 
     data: Mapping[str, Any] = {}
     if path is not None:
@@ -228,7 +228,7 @@ def load_config(
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"{item or '<empty>'}: override must look like key.sub=value")
-        parsed.append(_nest(key, yaml.safe_load(raw) if raw.strip() else None))
+        parsed.append(_nest(key, parse_value(raw) if raw.strip() else None))
     sources = [data, *([updates] if updates else []), *parsed]
 
     def build(preset: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -151,7 +151,12 @@ def test_magnetic_preset_and_model_defaults() -> None:
     cfg = load_config(None, ["env.name=magnetic", "model.name=ncd"])
     assert cfg["cem"]["horizon"] == 1 and cfg["cem"]["action_noise"] == 1e-4
     assert cfg["env"]["test_tasks"] == ["test"] and cfg["train"]["total_steps"] == 5000
-    assert cfg["model"]["config"] == {"normalize": True, "learn_upper": True, "learn_action": True}
+    assert cfg["model"]["config"] == {
+        "normalize": True,
+        "learn_upper": True,
+        "learn_action": True,
+        "reg_coef": 0.1,
+    }
     # explicit keys win over the preset and the model defaults
     cfg = load_config(
         None, ["env.name=magnetic", "cem.horizon=2", "model.config={normalize: false}"]

@@ -38,14 +38,12 @@ def _exponents_as_floats(value: Any) -> Any:
 
 
 # Per-env model defaults, applied for keys a configuration does not set. Magnetic: the whole
-# graph (upper triangle and action column) is learned (the release's notes for Magnetic), and
-# continuous variables are scaled (``normalize``; docs/models.md).
+# graph (upper triangle and action column) is learned (the release's notes for Magnetic),
+# continuous variables are scaled (``normalize``) and the sparsity weight is 0.1 instead of
+# the release's 1e-3, which is too weak against the scaled loss (docs/models.md, results.md).
+_MAGNETIC_GRAPH = {"learn_upper": True, "learn_action": True, "reg_coef": 0.1}
 ENV_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    "magnetic": {
-        "*": {"normalize": True},
-        "fcdl": {"learn_upper": True, "learn_action": True},
-        "ncd": {"learn_upper": True, "learn_action": True},
-    },
+    "magnetic": {"*": {"normalize": True}, "fcdl": _MAGNETIC_GRAPH, "ncd": _MAGNETIC_GRAPH},
 }
 
 

@@ -9,7 +9,8 @@ env:
   num_test_envs: 10      # one test episode per env at every evaluation
 model:
   name: fcdl             # fcdl | ncd | oracle | mlp | modular | gnn
-  config: {}             # Magnetic model defaults: normalize; FCDL/NCD learn_upper, learn_action
+  config: {}             # Magnetic model defaults: normalize; FCDL/NCD learn_upper, learn_action,
+                         # reg_coef 0.1 (fcdl_model.config.ENV_MODEL_DEFAULTS)
 train:
   total_steps: 5000      # loop steps (50,000 transitions), a budget that fits 2 CPU cores
   init_steps: 500        # random-action warm-up loop steps

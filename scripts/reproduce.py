@@ -238,6 +238,8 @@ def tables(results: dict[tuple[str, str], list[dict[str, Any]]], methods, rules)
                 cells.append(f"{ours} / {paper('reward', r, m, col)}")
             lines.append(f"| {m} | " + " | ".join(cells) + f" | {len(rows)} |")
         lines.append("")
+    if not chem_rules:
+        return "\n".join(lines) + "\n"
     lines.append("### Table 2 — prediction accuracy (ours / paper)\n")
     for r in chem_rules:
         lines.append(f"**{r}**\n")

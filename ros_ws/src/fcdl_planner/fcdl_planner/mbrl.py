@@ -44,9 +44,8 @@ from fcdl_planner.config import (
     dump_config,
     load_config,
 )
-from fcdl_planner.tasks import ChemicalTask, MagneticTask, make_task
+from fcdl_planner.tasks import TASKS, ChemicalTask, MagneticTask, make_task
 
-TASKS = {"chemical": ChemicalTask, "magnetic": MagneticTask}
 DOWNSTREAM_TASKS = {"chemical": ("test1", "test2", "test3"), "magnetic": ("test",)}
 
 
@@ -621,6 +620,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
             if step >= total:
                 break
     bar.close()
+    glue.close()
     wall = wall0 + time.time() - t_start
     timing = clock.wall
     per_step = {k: v / max(step, 1) for k, v in timing.items()}

@@ -294,11 +294,15 @@ class MagneticTask:
         self._envs.clear()
 
 
+TASKS: dict[str, type[ChemicalTask] | type[MagneticTask]] = {
+    "chemical": ChemicalTask,
+    "magnetic": MagneticTask,
+}
+
+
 def make_task(cfg: Mapping[str, Any]) -> ChemicalTask | MagneticTask:
     """The glue of ``cfg["env"]["name"]``."""
     name = cfg["env"]["name"]
-    if name == "chemical":
-        return ChemicalTask(cfg)
-    if name == "magnetic":
-        return MagneticTask(cfg)
-    raise ValueError(f"env.name: unknown environment {name!r}")
+    if name not in TASKS:
+        raise ValueError(f"env.name: unknown environment {name!r}")
+    return TASKS[name](cfg)

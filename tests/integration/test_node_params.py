@@ -14,6 +14,7 @@ CASES = [
     ("sim_node", {"task": "test9"}, "'task'"),
     ("sim_node", {"noise": -1.0}, "'noise'"),
     ("sim_node", {"max_steps": "ten"}, "'max_steps'"),
+    ("sim_node", {"env": "magnetic", "backend": "bullet"}, "'backend'"),
     ("cem_node", {"num_elites": 100}, "'num_elites'"),
     ("cem_node", {"epsilon": 2.0}, "'epsilon'"),
     ("model_node", {"model": "transformer"}, "'model'"),

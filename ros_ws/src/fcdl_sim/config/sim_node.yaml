@@ -11,5 +11,6 @@ sim_node:
     seed: 0                  # seed of the first reset (negative: OS entropy)
     max_episodes: 0          # stop after this many episodes (0: run forever)
     max_steps: 0             # episode length; 0: the env's own (Chemical: 25)
+    backend: robosuite       # Magnetic only: robosuite (the Panda) | mujoco (same scene, fast)
     min_subscribers: 1       # publish the first state once /state has this many readers
     frame_id: sim

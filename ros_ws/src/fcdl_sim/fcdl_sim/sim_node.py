@@ -30,6 +30,7 @@ DEFAULTS = {
     "seed": 0,
     "max_episodes": 0,
     "max_steps": 0,
+    "backend": "robosuite",  # Magnetic only: robosuite | mujoco
     "min_subscribers": 1,
     "frame_id": "sim",
 }
@@ -45,6 +46,7 @@ CHECKS = {
     "noisy_nodes": (lambda v: list(v) == [-1] or all(i >= 0 for i in v), "[-1] or node indices"),
     "max_episodes": (lambda v: v >= 0, ">= 0 (0: unlimited)"),
     "max_steps": (lambda v: v >= 0, ">= 0 (0: the env's own episode length)"),
+    "backend": (lambda v: v in ("robosuite", "mujoco"), "robosuite or mujoco (Magnetic)"),
     "min_subscribers": (lambda v: v >= 0, ">= 0"),
 }
 
@@ -68,6 +70,7 @@ class SimNode(Node):
             seed=int(p["seed"]),
             max_episodes=int(p["max_episodes"]),
             max_steps=int(p["max_steps"]),
+            backend=p["backend"],
         )
         try:
             self.core = SimCore(self.cfg)

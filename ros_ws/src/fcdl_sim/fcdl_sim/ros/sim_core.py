@@ -35,6 +35,7 @@ class SimConfig:
     seed: int = 0  # seed of the first reset (negative: OS entropy)
     max_episodes: int = 0  # 0: unlimited
     max_steps: int = 0  # episode length; 0: the env's own (Chemical 25)
+    backend: str = "robosuite"  # Magnetic: robosuite (the Panda) or mujoco (same scene, fast)
 
 
 def make_env(cfg: SimConfig, task: str | None = None) -> gym.Env:
@@ -53,8 +54,10 @@ def make_env(cfg: SimConfig, task: str | None = None) -> gym.Env:
             kwargs["mechanisms"] = cfg.mechanisms
         else:
             kwargs["mechanism_seed"] = int(cfg.mechanism_seed)
-    elif cfg.max_steps > 0:  # Magnetic: no sensor noise parameter; horizon = episode length
-        kwargs["horizon"] = int(cfg.max_steps)
+    else:  # Magnetic: no sensor noise parameter; horizon = episode length
+        kwargs["backend"] = cfg.backend
+        if cfg.max_steps > 0:
+            kwargs["horizon"] = int(cfg.max_steps)
     return gym.make(ENVS[cfg.env], disable_env_checker=True, **kwargs)
 
 

@@ -7,7 +7,8 @@ inflate wall time; with ``--threads 1`` CPU time approximates the unloaded wall 
 Runs the real loop (``fcdl_planner.mbrl.train``) for one random warm-up episode plus
 ``--steps`` CEM + update loop steps with ``--num-envs`` envs and one evaluation at the end,
 per model; plus planner micro-benchmarks (one CEM call for 10 envs with and without the
-planner's cross-iteration memo, and over the true dynamics). Writes
+planner's cross-iteration memo, with the model's roll-out memo instead (the cem_node path),
+and over the true dynamics). Writes
 ``benchmarks/results/loop.json`` with a projection of the paper's full budget (1,000 warm-up
 loop steps, 15,100 CEM + update loop steps, 16 evaluations).
 
@@ -61,22 +62,33 @@ def bench_plan(model_name: str, device: str, repeats: int) -> dict[str, float]:
     g = torch.as_tensor(obs["goal"]).to(device)
     model = build_model(model_name, spec, None, device, 1)
     out: dict[str, float] = {}
+    memo = model.rollout_memo
+    # name: (rollout, planner memo, model memo); the model memo starts empty for every plan
+    # (the repeats plan the same state, a loop plans a new one each step)
     rollouts = {
-        "model_memo": (model_rollout(model), True),
-        "model_no_memo": (model_rollout(model), False),
-        "true_dynamics_memo": (chemical_true_rollout(mech, "full_fork", spec), True),
+        "model_memo": (model_rollout(model), True, None),
+        "model_no_memo": (model_rollout(model), False, None),
+        "model_rollout_memo": (model_rollout(model), False, memo),
+        "true_dynamics_memo": (chemical_true_rollout(mech, "full_fork", spec), True, None),
     }
-    for key, (roll, dedup) in rollouts.items():
+    for key, (roll, dedup, model_memo) in rollouts.items():
+        model.rollout_memo = model_memo
         p = CEMPlanner(
             spec, roll, ChemicalReward(spec), CEMConfig(dedup=dedup), seed=0, device=device
         )
         p.plan(s, g, deterministic=True)  # warm-up
-        t0, c0 = time.perf_counter(), time.process_time()
+        wall = cpu = 0.0
         for _ in range(repeats):
+            if model_memo is not None:
+                model_memo.clear()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = p.plan(s, g, deterministic=True)
-        out[f"{key}_wall_s"] = (time.perf_counter() - t0) / repeats
-        out[f"{key}_cpu_s"] = (time.process_time() - c0) / repeats
+            wall += time.perf_counter() - t0
+            cpu += time.process_time() - c0
+        out[f"{key}_wall_s"] = wall / repeats
+        out[f"{key}_cpu_s"] = cpu / repeats
         out[f"{key}_rows"] = res.num_queries
+    model.rollout_memo = memo
     return out
 
 

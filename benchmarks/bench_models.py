@@ -60,6 +60,7 @@ def bench_model(name: str, reps: int, seed: int = 0) -> dict:
     spec = chemical_spec()
     gen = torch.Generator().manual_seed(seed)
     model = build_model(name, spec, seed=seed)
+    model.rollout_memo = None  # the same inputs every repeat: time the computation itself
     B, H = 256, 3
     batch = SequenceBatch(
         _one_hot(torch.randint(0, 5, (B, 10), generator=gen), 5),

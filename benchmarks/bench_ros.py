@@ -12,8 +12,11 @@
 * ``rollout_latency_ms``: round trip of one CEM iteration's /rollout request (64 x 3, shared
   start state) over the service vs the same computation in-process.
 
-Untrained models are used: speed does not depend on the weights. The machine is shared, so
-the load average is recorded next to the numbers.
+The default and tiny models are untrained; the compute per call does not depend on the
+weights, but how many rows the roll-out memo (``fcdl_model.rollout_memo``, on unless
+``--no-memo``) can reuse depends on the predictions, so ``--trained CKPT`` adds a trained
+model to the closed-loop runs. The machine is shared, so the load average is recorded next
+to the numbers.
 """
 
 from __future__ import annotations
@@ -45,7 +48,9 @@ def _checkpoint(tmp: Path, config: dict | None, name: str) -> Path:
     return save_checkpoint(tmp / f"{name}.pt", model)
 
 
-def in_process_rate(ckpt: Path, episodes: int, dedup: bool = False, threads: int = 1) -> dict:
+def in_process_rate(
+    ckpt: Path, episodes: int, dedup: bool = False, threads: int = 1, memo: bool = True
+) -> dict:
     import torch
     from fcdl_model.checkpoint import load_checkpoint
     from fcdl_planner.cem import CEMConfig
@@ -54,6 +59,8 @@ def in_process_rate(ckpt: Path, episodes: int, dedup: bool = False, threads: int
 
     torch.set_num_threads(threads)
     model, _ = load_checkpoint(ckpt)
+    if not memo:
+        model.rollout_memo = None
     run_in_process(SimConfig(), model, CEMConfig(dedup=dedup), seed=0, episodes=1)  # warm-up
     t0 = time.perf_counter()
     returns = run_in_process(SimConfig(seed=1), model, CEMConfig(dedup=dedup), 0, episodes)
@@ -63,7 +70,13 @@ def in_process_rate(ckpt: Path, episodes: int, dedup: bool = False, threads: int
 
 
 def ros_rate(
-    ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = False, threads: int = 1
+    ckpt: Path,
+    episodes: int,
+    tmp: Path,
+    env: dict,
+    dedup: bool = False,
+    threads: int = 1,
+    memo: bool = True,
 ) -> dict:
     from fcdl_sim.ros.mcap_io import iter_decoded
     from fcdl_sim.tools.launch_graph import Graph
@@ -73,7 +86,8 @@ def ros_rate(
     try:
         g.start("recorder", {"output": str(mcap)})
         g.start("model_node", {"checkpoint": str(ckpt), "min_lcg_subscribers": "1",
-                               "torch_threads": str(threads)})  # fmt: skip
+                               "torch_threads": str(threads),
+                               "rollout_memo": "true" if memo else "false"})  # fmt: skip
         g.start("cem_node", {"min_subscribers": "3", "dedup": "true" if dedup else "false"})
         sim = g.start("sim_node", {"max_episodes": str(episodes), "min_subscribers": "3",
                                    "seed": "1"})  # fmt: skip
@@ -87,7 +101,7 @@ def ros_rate(
     return {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2)}
 
 
-def rollout_latency(ckpt: Path, calls: int, tmp: Path, env: dict) -> dict:
+def rollout_latency(ckpt: Path, calls: int, tmp: Path, env: dict, memo: bool = True) -> dict:
     import rclpy
     import torch
     from fcdl_model.checkpoint import load_checkpoint
@@ -104,6 +118,8 @@ def rollout_latency(ckpt: Path, calls: int, tmp: Path, env: dict) -> dict:
 
     torch.set_num_threads(1)
     model, _ = load_checkpoint(ckpt)
+    if not memo:
+        model.rollout_memo = None
     spec = model.spec
     local = []
     for a in batches:
@@ -119,7 +135,8 @@ def rollout_latency(ckpt: Path, calls: int, tmp: Path, env: dict) -> dict:
     ex.add_node(node)
     remote = []
     try:
-        g.start("model_node", {"checkpoint": str(ckpt)})
+        g.start("model_node", {"checkpoint": str(ckpt),
+                               "rollout_memo": "true" if memo else "false"})  # fmt: skip
         cli = node.create_client(Rollout, "/rollout")
         deadline = time.monotonic() + 60
         while not cli.service_is_ready() and time.monotonic() < deadline:
@@ -171,6 +188,17 @@ def main(argv: list[str] | None = None) -> int:
         help="CEM with the planner memo (unique rows, one /rollout call per horizon step)",
     )
     ap.add_argument(
+        "--trained",
+        metavar="CKPT",
+        help="also time a trained Chemical model (e.g. the demo's runs/demo/model.pt): the "
+        "memo's reuse depends on the predictions",
+    )
+    ap.add_argument(
+        "--no-memo",
+        action="store_true",
+        help="turn the model's roll-out memo off (model_node rollout_memo:=false)",
+    )
+    ap.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -185,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     import domain_coordinator
     from fcdl_model.runtime import keep_freed_memory
 
+    memo = not args.no_memo
     keep_freed_memory()  # as in the nodes (model_node, cem_node), for the in-process numbers
 
     load0 = os.getloadavg()
@@ -193,14 +222,18 @@ def main(argv: list[str] | None = None) -> int:
     tmp.mkdir(parents=True, exist_ok=True)
     with domain_coordinator.domain_id() as did:
         env = dict(os.environ, ROS_DOMAIN_ID=str(did), ROS_LOG_DIR=str(tmp / "ros_log"))
-        for name, cfg in (("fcdl_default", None), ("fcdl_tiny", TINY)):
-            ckpt = _checkpoint(tmp, cfg, name)
+        models = [(n, _checkpoint(tmp, cfg, n)) for n, cfg in (("fcdl_default", None),
+                                                                ("fcdl_tiny", TINY))]  # fmt: skip
+        if args.trained:
+            models.append(("fcdl_trained", Path(args.trained)))
+        for name, ckpt in models:
             inprocs, roses = [], []
             for rep in range(args.repeats):  # interleaved, so both see similar machine load
                 print(f"[bench_ros] {name}: in-process, then over ROS ({rep + 1}/{args.repeats})",
                       flush=True)  # fmt: skip
-                inprocs.append(in_process_rate(ckpt, args.episodes, args.dedup, args.threads))
-                roses.append(ros_rate(ckpt, args.episodes, tmp, env, args.dedup, args.threads))
+                opts = (args.dedup, args.threads, memo)
+                inprocs.append(in_process_rate(ckpt, args.episodes, *opts))
+                roses.append(ros_rate(ckpt, args.episodes, tmp, env, *opts))
             inproc, ros = _median_run(inprocs), _median_run(roses)
             results["closed_loop"][name] = {
                 "ros": ros, "in_process": inproc,
@@ -210,8 +243,8 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)  # fmt: skip
         print("[bench_ros] /rollout latency ...", flush=True)
         results["rollout_latency_ms"] = {
-            "fcdl_default": rollout_latency(tmp / "fcdl_default.pt", args.calls, tmp, env),
-            "fcdl_tiny": rollout_latency(tmp / "fcdl_tiny.pt", args.calls, tmp, env),
+            name: rollout_latency(tmp / f"{name}.pt", args.calls, tmp, env, memo)
+            for name in ("fcdl_default", "fcdl_tiny")
         }
     results["target_hz"] = 20.0
     results["meets_target"] = {
@@ -222,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         "cem": f"H=3 C=64 K=32 iters=5, dedup {'on' if args.dedup else 'off'}",
         "episodes": args.episodes, "repeats": args.repeats, "hz": "median of the repeats",
         "torch_threads": args.threads, "model": "untrained (speed only)",
+        "rollout_memo": memo,
     }  # fmt: skip
     results["machine"] = {
         "cpus": os.cpu_count(), "python": platform.python_version(),

@@ -527,3 +527,70 @@ def test_command_line_values_read_exponents_as_numbers() -> None:
     assert parse_value("{lr: 1e-4, dims: [128, 1e2]}") == {"lr": 1e-4, "dims": [128, 100.0]}
     assert parse_value("true") is True and parse_value("abc") == "abc"
     assert parse_value("[1, 2]") == [1, 2] and parse_value("1e") == "1e"
+
+
+# ---------------------------------------------------------------- roll-out memo
+def _cem_like_calls(spec, gen: torch.Generator, calls: int = 4) -> list[tuple]:  # noqa: ANN001
+    """Roll-out requests sharing a start state, with overlapping action prefixes."""
+    start, _ = _random_inputs(spec, 1, gen)
+    base = torch.randint(0, 50, (64, 3), generator=gen)
+    out = []
+    for _ in range(calls):
+        idx = base.clone()
+        idx[32:] = torch.randint(0, 50, (32, 3), generator=gen)  # half new, half repeated
+        out.append((start, Fn.one_hot(idx, 50).float()))
+    return out
+
+
+@pytest.mark.parametrize("name", ["fcdl", "mlp", "oracle"])
+def test_rollout_memo_is_exact_and_follows_weight_changes(name: str) -> None:
+    """Roll-outs answered partly from the memo equal step-by-step predictions, and the memo
+    starts over after a weight change (never a stale next state)."""
+    spec = chemical_spec()
+    model = build_model(name, spec, SMALL[name], seed=3)
+    gen = torch.Generator().manual_seed(1)
+    calls = _cem_like_calls(spec, gen)
+
+    def stepwise(s0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        cur, out = s0.expand(actions.shape[0], -1), []
+        for t in range(actions.shape[1]):
+            cur = model.predict(cur, actions[:, t]).mode()
+            out.append(cur)
+        return torch.stack(out, dim=1)
+
+    for s0, actions in calls:
+        assert torch.equal(model.rollout(s0, actions).states, stepwise(s0, actions))
+    assert model.rollout_memo.hits > 0 and len(model.rollout_memo) > 0
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(-1.0)
+    s0, actions = calls[0]
+    misses = model.rollout_memo.misses
+    assert torch.equal(model.rollout(s0, actions).states, stepwise(s0, actions))
+    assert len(model.rollout_memo) == model.rollout_memo.misses - misses  # rows of new weights
+
+
+def test_rollout_memo_capacity_bounds_memory() -> None:
+    from fcdl_model.rollout_memo import RolloutMemo
+
+    spec = chemical_spec()
+    model = build_model("fcdl", spec, SMALL["fcdl"], seed=0)
+    model.rollout_memo = RolloutMemo(capacity=100)
+    gen = torch.Generator().manual_seed(2)
+    for s0, actions in _cem_like_calls(spec, gen, calls=6):
+        ref = model.rollout(s0, actions, return_graphs=True).states  # graphs: no memo
+        assert torch.equal(model.rollout(s0, actions).states, ref)
+        assert len(model.rollout_memo) <= 100
+    big = Fn.one_hot(torch.randint(0, 50, (300, 1), generator=gen), 50).float()
+    s0 = _random_inputs(spec, 1, gen)[0]
+    ref = model.rollout(s0, big, return_graphs=True).states
+    assert torch.equal(model.rollout(s0, big).states, ref)  # more rows than fit: no memo
+    model.rollout_memo = None  # off
+    assert torch.equal(model.rollout(s0, big).states, ref)
+
+
+def test_rollout_memo_rejects_bad_capacity() -> None:
+    from fcdl_model.rollout_memo import RolloutMemo
+
+    with pytest.raises(ValueError, match="capacity"):
+        RolloutMemo(capacity=0)

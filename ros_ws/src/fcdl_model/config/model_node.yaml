@@ -10,6 +10,7 @@ model_node:
     device: cpu
     torch_threads: 1         # 0: torch default
     publish_lcg: true
+    rollout_memo: true       # reuse next states of rows seen by earlier /rollout calls (exact)
     min_lcg_subscribers: 0   # queue /lcg until this many readers matched (recorder: 1)
     queue_depth: 1000        # /state and /action subscription depth
     online_learning: false   # gradient steps on observed transitions

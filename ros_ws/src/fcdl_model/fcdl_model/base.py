@@ -22,6 +22,8 @@ import torch.nn.functional as Fn
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor, nn
 
+from .rollout_memo import RolloutMemo, first_rows
+
 
 @dataclass
 class SequenceBatch:
@@ -205,6 +207,8 @@ class DynamicsModel(nn.Module):
         # saved with the weights so that a resumed training run draws the same noise
         self.register_buffer("_rng_state", torch.zeros(0, dtype=torch.uint8))
         self._row_keys: RowKeys | None = None  # built on first use, on the inputs' device
+        # next states of rows seen by earlier roll-outs; None turns the memo off
+        self.rollout_memo: RolloutMemo | None = RolloutMemo()
         # module lists cached on first use (the structure does not change after __init__)
         self._table_modules: list[nn.Module] | None = None
         self._all_modules: list[nn.Module] | None = None
@@ -306,12 +310,18 @@ class DynamicsModel(nn.Module):
         self._in_scale.copy_(scale.to(self._in_scale.device))
         self._delta_scale.copy_(delta.to(self._delta_scale.device))
 
+    def _model_inputs(self, inputs: Tensor) -> Tensor:
+        """Flat inputs as :meth:`_step` sees them (standardised when normalising)."""
+        if not self.normalizing:
+            return inputs
+        return (inputs - self._in_shift) / self._in_scale
+
     def _forward(self, inputs: Tensor, train: bool) -> StepOutput:
         """:meth:`_step` in data units: normalised inputs in, continuous heads' change
         predictions turned back into next-state means and stds (when normalising)."""
         if not self.normalizing:
             return self._step(inputs, train)
-        out = self._step((inputs - self._in_shift) / self._in_scale, train)
+        out = self._step(self._model_inputs(inputs), train)
         params = list(out.params)
         k = 0
         for j, var in enumerate(self.spec.state):
@@ -381,15 +391,18 @@ class DynamicsModel(nn.Module):
             logs["codes_used"] = float((used > 0).sum())
         return total, logs
 
-    def _shared_tables(self) -> contextlib.ExitStack:
+    def _shared_tables(self, key: tuple | None = None) -> contextlib.ExitStack:
         """Let every module with lookup tables reuse them across the steps of one call (and,
-        in evaluation, across calls: :mod:`fcdl_model.table_cache`)."""
+        in evaluation, across calls: :mod:`fcdl_model.table_cache`). ``key``: the
+        weights key when the caller computed it already."""
         from .table_cache import weights_key
 
         if self._table_modules is None:
             self._table_modules = [m for m in self.modules() if hasattr(m, "shared_tables")]
-        key = None
-        if self._table_modules and not self.training and not torch.is_grad_enabled():
+        evaluating = not self.training and not torch.is_grad_enabled()
+        if not evaluating:
+            key = None
+        elif self._table_modules and key is None:
             key = weights_key(self)  # once per call, for every module below
         stack = contextlib.ExitStack()
         for mod in self._table_modules:
@@ -450,9 +463,13 @@ class DynamicsModel(nn.Module):
         """Open-loop roll-out in eval mode, feeding the most likely values back.
 
         ``state`` is ``[B, Ds]`` or ``[1, Ds]`` (shared start); ``actions`` ``[B, H, Da]``.
-        Identical (state, action) rows are computed once when every variable is
-        categorical (exact in eval mode, where every row is processed independently).
+        When every variable is categorical, identical (state, action) rows are computed
+        once, and without graphs the next states of rows seen in earlier calls under the
+        same weights come from the roll-out memo (:mod:`fcdl_model.rollout_memo`); both
+        are exact in eval mode, where every row is processed independently.
         """
+        from .table_cache import weights_key
+
         B, H = actions.shape[0], actions.shape[1]
         if state.dim() == 1:
             state = state[None]
@@ -461,46 +478,74 @@ class DynamicsModel(nn.Module):
         if state.shape[0] != B:
             raise ValueError(f"rollout: {state.shape[0]} start states for {B} action sequences")
         states, codes, adjs = [], [], []
-        with self._evaluating(), self._shared_tables():
-            cur = state
-            for t in range(H):
-                inputs = self._inputs(cur, actions[:, t])
-                out, inverse = self._step_unique(inputs)
-                pred = Prediction(self.spec, out.params)
-                nxt = pred.mode()
-                if inverse is not None:
-                    nxt = nxt[inverse]
-                states.append(nxt)
-                if return_graphs:
-                    p = self._to_prediction(out, int(out.params[0][0].shape[0]), nxt.device)
-                    c, a = p.codes, p.adjacency
-                    if inverse is not None:
-                        c, a = c[inverse], a[inverse]
-                    codes.append(c)
-                    adjs.append(a)
-                cur = nxt
+        with self._evaluating():
+            key = weights_key(self)  # once per call: tables and memo
+            memo = None if return_graphs else self.rollout_memo
+            if memo is not None:
+                memo.sync(key)
+            with self._shared_tables(key):
+                cur = state
+                for t in range(H):
+                    inputs = self._inputs(cur, actions[:, t])
+                    nxt = None if memo is None else self._memo_step(inputs, memo)
+                    if nxt is None:
+                        out, inverse = self._step_unique(inputs)
+                        nxt = Prediction(self.spec, out.params).mode()
+                        if inverse is not None:
+                            nxt = nxt[inverse]
+                        if return_graphs:
+                            p = self._to_prediction(out, int(out.params[0][0].shape[0]),
+                                                    nxt.device)  # fmt: skip
+                            c, a = p.codes, p.adjacency
+                            if inverse is not None:
+                                c, a = c[inverse], a[inverse]
+                            codes.append(c)
+                            adjs.append(a)
+                    states.append(nxt)
+                    cur = nxt
         res = RolloutResult(torch.stack(states, dim=1))
         if return_graphs:
             res.codes = torch.stack(codes, dim=1)
             res.adjacency = torch.stack(adjs, dim=1)
         return res
 
+    def _keys(self, inputs: Tensor) -> Tensor | None:
+        """Integer key per row of all-categorical exact one-hot inputs, else None."""
+        keyer = self._row_keys
+        if keyer is None or (keyer.ok and keyer.block.device != inputs.device):
+            keyer = self._row_keys = RowKeys(self.spec, inputs.device)
+        return keyer(inputs)
+
+    def _memo_step(self, inputs: Tensor, memo: RolloutMemo) -> Tensor | None:
+        """Most likely next states, computed only for rows unknown to ``memo``; None when
+        the rows have no keys or are too many for the memo."""
+        key = self._keys(inputs)
+        if key is None:
+            return None
+        uniq, inverse = torch.unique(key, return_inverse=True)
+        if uniq.shape[0] > memo.capacity:
+            return None
+        slots, miss = memo.lookup(uniq)
+        if miss:
+            first = first_rows(inverse, uniq.shape[0])
+            pick = torch.tensor(miss, device=inputs.device)
+            out = self._forward(inputs[first[pick]], train=False)
+            new = memo.store(uniq[pick], Prediction(self.spec, out.params).mode())
+            for i, s in zip(miss, new):
+                slots[i] = s
+        return memo.values(torch.tensor(slots, device=inputs.device)[inverse])
+
     def _step_unique(self, inputs: Tensor) -> tuple[StepOutput, Tensor | None]:
         """Eval step on the distinct rows of ``inputs``; returns the inverse index."""
         B = inputs.shape[0]
         if B < 2:
             return self._forward(inputs, train=False), None
-        keyer = self._row_keys
-        if keyer is None or (keyer.ok and keyer.block.device != inputs.device):
-            keyer = self._row_keys = RowKeys(self.spec, inputs.device)
-        key = keyer(inputs)
+        key = self._keys(inputs)
         if key is not None:
             uniq, inverse = torch.unique(key, return_inverse=True)
             if uniq.shape[0] == B:
                 return self._forward(inputs, train=False), None
-            first = torch.full((uniq.shape[0],), B, dtype=torch.long, device=inputs.device)
-            first.scatter_reduce_(0, inverse, torch.arange(B, device=inputs.device), "amin")
-            rows = inputs[first]
+            rows = inputs[first_rows(inverse, uniq.shape[0])]
         elif self._cont_state or any(v.kind == "continuous" for v in self.spec.action):
             return self._forward(inputs, train=False), None  # continuous rows rarely repeat
         else:

@@ -45,6 +45,7 @@ DEFAULTS = {
     "device": "cpu",
     "torch_threads": 1,
     "publish_lcg": True,
+    "rollout_memo": True,
     "online_learning": False,
     "batch_size": 32,
     "learning_rate": 1e-4,
@@ -166,6 +167,8 @@ class ModelNode(Node):
 
     def _install(self, model) -> None:
         model.eval()
+        if not self.p["rollout_memo"]:
+            model.rollout_memo = None
         self.model = model
         self.spec = model.spec
         self.codebook_size = (
@@ -357,10 +360,12 @@ class ModelNode(Node):
     def close(self) -> None:
         if self.optimizer is not None and self.p["checkpoint_out"] and self.updates:
             atomic_save(self.model, Path(self.p["checkpoint_out"]))
+        memo = getattr(self.model, "rollout_memo", None)
+        reused = f", {memo.hits}/{memo.hits + memo.misses} rows from the memo" if memo else ""
         print(
             f"[model_node] served {self.requests} "
             f"({1e3 * self.rollout_seconds / max(1, self.requests['rollout']):.1f} ms per "
-            f"/rollout in the callback); published {self.published} LCGs; "
+            f"/rollout in the callback{reused}); published {self.published} LCGs; "
             f"{self.updates} updates",
             flush=True,
         )

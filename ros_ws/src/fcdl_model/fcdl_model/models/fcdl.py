@@ -74,15 +74,8 @@ class FCDLModel(DynamicsModel):
             mask = gumbel_sigmoid_hard(logits, c.mask_tau, self.generator())
             probs = torch.sigmoid(logits)
             adjacency = mask.detach() > 0.5
-        else:  # per-code masks, decoded once per weights (kept across eval calls)
-            cache = self._cache
-            code_masks = None if cache is None else cache.get("code_masks")
-            if code_masks is None:
-                code_logits = self.edges(self.decoder(self.codebook.embed.t()))  # [K, N, N+M]
-                code_masks = threshold_mask(code_logits)
-                if cache is not None:
-                    cache["code_masks"] = code_masks
-            mask = code_masks[z]
+        else:
+            mask = self._code_masks()[z]
             adjacency = mask > 0.5
         label = None
         if c.code_labeling:
@@ -92,6 +85,25 @@ class FCDLModel(DynamicsModel):
         if train:  # the sparsity term is a training loss only
             aux["reg"] = (c.reg_coef, probs.mean())
         return StepOutput(params, aux, z, adjacency)
+
+    def _code_masks(self) -> Tensor:
+        """Eval masks of every code ``[K, N, N+M]``, decoded once per weights (kept across
+        eval calls)."""
+        cache = self._cache
+        masks = None if cache is None else cache.get("code_masks")
+        if masks is None:
+            masks = threshold_mask(self.edges(self.decoder(self.codebook.embed.t())))
+            if cache is not None:
+                cache["code_masks"] = masks
+        return masks
+
+    def local_graph(self, state: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """Event codes and their decoded graphs; only the quantizer runs (no heads)."""
+        with self._evaluating(), self._shared_tables():
+            inputs = self._model_inputs(self._inputs(state, action))
+            h = self.encoder(self.block.features(inputs).consumer)
+            codes = self.codebook.assign(h)
+            return codes, self._code_masks()[codes] > 0.5
 
     def shared_tables(self, key: tuple | None = None) -> contextlib.AbstractContextManager[None]:
         """Keep the decoded per-code masks across evaluation calls until the weights (or the

@@ -589,8 +589,25 @@ def test_rollout_memo_capacity_bounds_memory() -> None:
     assert torch.equal(model.rollout(s0, big).states, ref)
 
 
-def test_rollout_memo_rejects_bad_capacity() -> None:
+def test_rollout_memo_store_lookup_and_limits() -> None:
     from fcdl_model.rollout_memo import RolloutMemo
 
     with pytest.raises(ValueError, match="capacity"):
         RolloutMemo(capacity=0)
+    memo = RolloutMemo(capacity=600)
+    memo.sync(("w", 1))
+    keys = torch.arange(300) * 7
+    vals = torch.randn(300, 4)
+    assert memo.lookup(keys) == ([-1] * 300, list(range(300)))
+    slots = memo.store(keys, vals)  # grows its storage past the first 256 rows
+    found, miss = memo.lookup(keys[[5, 299]])
+    assert not miss and torch.equal(memo.values(torch.tensor(found)), vals[[5, 299]])
+    with pytest.raises(ValueError, match="dtype"):
+        memo.store(torch.tensor([1]), torch.zeros(1, 4, dtype=torch.float64))
+    memo.sync(("w", 1))
+    assert len(memo) == 300  # same key: kept
+    assert memo.lookup(torch.arange(400) + 10_000)[1] == list(range(400))  # would overflow:
+    assert len(memo) == 0  # started over
+    memo.store(keys, vals)
+    memo.sync(("w", 2))
+    assert len(memo) == 0 and slots == list(range(300))

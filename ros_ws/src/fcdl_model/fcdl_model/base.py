@@ -481,8 +481,8 @@ class DynamicsModel(nn.Module):
         with self._evaluating():
             key = weights_key(self)  # once per call: tables and memo
             memo = None if return_graphs else self.rollout_memo
-            if memo is not None:
-                memo.sync(key)
+            if memo is not None:  # rows of other dtypes or devices are other rows
+                memo.sync((key, state.dtype, state.device))
             with self._shared_tables(key):
                 cur = state
                 for t in range(H):

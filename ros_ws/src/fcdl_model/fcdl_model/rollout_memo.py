@@ -40,7 +40,8 @@ class RolloutMemo:
         self._slots.clear()
 
     def sync(self, weights_key: tuple) -> None:
-        """Start empty when the weights differ from those the rows were computed with."""
+        """Start empty when the weights (or whatever else the key covers: the caller adds
+        the inputs' dtype and device) differ from those the rows were computed with."""
         if weights_key != self.weights:
             self.clear()
             self.weights = weights_key
@@ -64,7 +65,10 @@ class RolloutMemo:
         if end > self.capacity:
             raise ValueError(f"memo overflow: {end} rows exceed the capacity {self.capacity}")
         vals = self._values
-        if vals is None or vals.shape[1:] != values.shape[1:] or vals.device != values.device:
+        kind = (values.shape[1:], values.dtype, values.device)
+        if vals is None or (vals.shape[1:], vals.dtype, vals.device) != kind:
+            if start:
+                raise ValueError("memo rows of another shape, dtype or device: sync first")
             vals = values.new_empty((max(256, end), *values.shape[1:]))
         elif end > vals.shape[0]:
             grown = vals.new_empty((min(self.capacity, max(end, 2 * vals.shape[0])),

@@ -193,3 +193,28 @@ def test_magnetic_loop_runs_and_resumes_exactly(tmp_path: Path) -> None:
     train(load_config(None, [*MAGNETIC_TINY, "train.total_steps=100"]), part, resume=True)
     assert [r for r in _rows(part / "eval.csv") if r["step"] != "75"] == rows
     assert _rows(part / "train.csv") == _rows(full / "train.csv")
+
+
+def test_cdl_gets_held_out_batches_in_the_loop_and_resumes_exactly(tmp_path: Path) -> None:
+    """CDL's CMI graph changes during a loop run (a held-out batch every cmi_every updates)
+    and a resumed run ends with the same graph estimates."""
+    from fcdl_model.checkpoint import load_checkpoint
+
+    cdl = [
+        *TINY,
+        "model.name=cdl",
+        "model.config={feature_dim: 16, head_dims: [16, 16], cmi_every: 5}",
+    ]
+
+    def final_cmi(run: Path) -> torch.Tensor:
+        ptr = json.loads((run / "checkpoint.json").read_text())
+        return load_checkpoint(run / ptr["dir"] / "model.pt")[0].cmi
+
+    full = tmp_path / "full"
+    train(load_config(None, [*cdl, "train.total_steps=100"]), full)
+    cmi = final_cmi(full)
+    assert not torch.allclose(cmi, torch.full_like(cmi, 1e-3))  # 10 CMI updates happened
+    part = tmp_path / "part"
+    train(load_config(None, [*cdl, "train.total_steps=75"]), part)
+    train(load_config(None, [*cdl, "train.total_steps=100"]), part, resume=True)
+    assert torch.equal(final_cmi(part), cmi)

@@ -193,6 +193,9 @@ class DynamicsModel(nn.Module):
 
     name: ClassVar[str] = ""
     has_codes: ClassVar[bool] = False
+    #: every this many updates the training loop passes a held-out batch to
+    #: :meth:`observe_held_out` (0: never; CDL's CMI updates)
+    held_out_every: int = 0
 
     def __init__(self, spec: FactoredSpec, config: Any, seed: int = 0) -> None:
         super().__init__()
@@ -563,6 +566,9 @@ class DynamicsModel(nn.Module):
             return torch.optim.Adam(self.parameters(), lr=lr, fused=True)
         except (RuntimeError, ValueError):  # pragma: no cover - device without fused Adam
             return torch.optim.Adam(self.parameters(), lr=lr)
+
+    def observe_held_out(self, batch: SequenceBatch) -> None:
+        """Take a batch of held-out (eval-split) sequences; see :attr:`held_out_every`."""
 
     def train_step(
         self, batch: SequenceBatch, optimizer: torch.optim.Optimizer

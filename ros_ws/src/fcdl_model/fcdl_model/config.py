@@ -161,6 +161,23 @@ class OracleConfig(MaskedNetConfig):
 
 
 @dataclass
+class CDLConfig(MaskedNetConfig):
+    """CDL: the masked network with a global graph from CMI estimates (paper Table 6 for
+    Chemical: threshold 0.001, EMA 0.9, a CMI update every 10 updates)."""
+
+    cmi_threshold: float = 1e-3
+    cmi_tau: float = 0.9
+    cmi_every: int = 10
+
+    def check(self) -> None:
+        super().check()
+        _positive(self, "cmi_every")
+        _non_negative(self, "cmi_threshold")
+        if not 0.0 <= self.cmi_tau < 1.0:
+            raise ConfigError("cmi_tau must be in [0, 1)")
+
+
+@dataclass
 class ModularConfig(CommonConfig):
     """Modular, design (i): one independent MLP per next-state variable."""
 
@@ -205,6 +222,7 @@ CONFIGS: dict[str, type[CommonConfig]] = {
     "fcdl": FCDLConfig,
     "ncd": NCDConfig,
     "oracle": OracleConfig,
+    "cdl": CDLConfig,
     "mlp": MLPConfig,
     "modular": ModularConfig,
     "gnn": GNNConfig,

@@ -33,6 +33,7 @@ from fcdl_sim.ros.topics import QosSpec
 from fcdl_sim.spec import FactoredSpec
 from rclpy.node import Node
 
+from fcdl_model import MODEL_NAMES
 from fcdl_model.ros import serve
 
 DEFAULTS = {
@@ -57,7 +58,6 @@ DEFAULTS = {
     "queue_depth": 1000,
     "min_lcg_subscribers": 0,
 }
-MODEL_NAMES = ("fcdl", "ncd", "oracle", "mlp", "modular", "gnn", "cdl", "grader", "nps")
 CHECKS = {
     "model": (lambda v: v in MODEL_NAMES, f"one of {MODEL_NAMES}"),
     "spec_source": (lambda v: v in ("env_spec", "params"), "env_spec or params"),

@@ -47,8 +47,8 @@ import numpy as np
 import torch
 import yaml
 
+from . import MODEL_NAMES, plots
 from . import metrics as M
-from . import plots
 from .config import ConfigError, env_model_defaults, parse_value
 from .magnetic_eval import (
     collect_magnetic,
@@ -56,7 +56,7 @@ from .magnetic_eval import (
 )
 from .replay import EpisodeReplayBuffer
 
-MODELS = ("fcdl", "ncd", "oracle", "mlp", "modular", "gnn")
+MODELS = MODEL_NAMES
 ENVS = ("chemical", "magnetic")
 
 # Every configurable key. Sections other than "model" are validated here; "model" is
@@ -551,6 +551,11 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
         batch = buffer.sample_sequences(tr["batch_size"], tr["n_step"], "train")
         logs = model.train_step(batch, opt)  # model.loss, backward, clip, Adam step
         step += 1
+        if model.held_out_every and step % model.held_out_every == 0:  # CDL's CMI update
+            held = cfg["eval"]
+            model.observe_held_out(
+                buffer.sample_sequences(held["id_batch"], held["n_step"], "eval")
+            )
         bar.update(1)
         if step % tr["eval_every"] == 0 or step == args.updates:
             timing["train_s"] += time.time() - t_train

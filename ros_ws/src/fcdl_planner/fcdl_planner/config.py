@@ -17,11 +17,12 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import fcdl_model
 import yaml
 
 from fcdl_planner.cem import CEMConfig
 
-MODEL_NAMES = ("fcdl", "ncd", "oracle", "mlp", "modular", "gnn", "cdl", "grader", "nps")
+MODEL_NAMES = fcdl_model.MODEL_NAMES
 RULES = ("full_fork", "full_chain")
 TEST_TASKS = ("test1", "test2", "test3")
 ENVS = ("chemical", "magnetic")

@@ -563,6 +563,12 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
                     gn = torch.nn.utils.clip_grad_norm_(params, cfg["model"]["grad_clip"])
                     opt.step()
                     updates += 1
+                    if model.held_out_every and updates % model.held_out_every == 0:
+                        model.observe_held_out(  # CDL's CMI update on held-out sequences
+                            buffer.sample_sequences(
+                                tr_cfg["eval_batch_size"], cfg["model"]["n_step"], "eval"
+                            )
+                        )
                     losses.append({**logs, "loss": float(loss.detach()), "grad_norm": float(gn)})
             clock.add("update", m)
             step += 1

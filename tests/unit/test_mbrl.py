@@ -218,3 +218,27 @@ def test_cdl_gets_held_out_batches_in_the_loop_and_resumes_exactly(tmp_path: Pat
     train(load_config(None, [*cdl, "train.total_steps=75"]), part)
     train(load_config(None, [*cdl, "train.total_steps=100"]), part, resume=True)
     assert torch.equal(final_cmi(part), cmi)
+
+
+def test_grader_discovers_in_the_loop_and_resumes_exactly(tmp_path: Path) -> None:
+    """GRADER runs its discovery as episodes arrive; a resumed run ends with the same graph."""
+    from fcdl_model.checkpoint import load_checkpoint
+
+    grader = [
+        *TINY,
+        "model.name=grader",
+        "model.config={feature_dim: 16, head_dims: [16, 16], discover_every: 2}",
+    ]
+
+    def final_model(run: Path):  # noqa: ANN202
+        ptr = json.loads((run / "checkpoint.json").read_text())
+        return load_checkpoint(run / ptr["dir"] / "model.pt")[0]
+
+    full = tmp_path / "full"
+    train(load_config(None, [*grader, "train.total_steps=100"]), full)
+    model = final_model(full)
+    assert int(model.discoveries) == 4  # 8 episodes of 2 envs, one discovery per 2 episodes
+    part = tmp_path / "part"
+    train(load_config(None, [*grader, "train.total_steps=75"]), part)
+    train(load_config(None, [*grader, "train.total_steps=100"]), part, resume=True)
+    assert torch.equal(final_model(part).edges, model.edges)

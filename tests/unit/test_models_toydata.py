@@ -29,6 +29,7 @@ SMALL = {
     "ncd": dict(feature_dim=32, head_dims=[32, 32], aux_dims=[32, 32], lr=3e-3),
     "oracle": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
     "cdl": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
+    "grader": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
     "mlp": dict(hidden_dims=[64, 64], lr=3e-3),
     "modular": dict(hidden_dims=[32, 32], lr=3e-3),
     "gnn": dict(node_dim=32, edge_dim=32, edge_dims=[32], node_dims=[32], lr=3e-3),

@@ -2,7 +2,7 @@
 model_node:
   ros__parameters:
     checkpoint: ""           # fcdl_model checkpoint; empty: build an untrained model
-    model: fcdl              # used without checkpoint: fcdl | ncd | oracle | cdl | mlp | modular | gnn
+    model: fcdl              # used without checkpoint: fcdl | ncd | oracle | cdl | grader | mlp | modular | gnn
     model_seed: 0            # parameter init seed (untrained) and online-learning sampling
     spec_source: env_spec    # untrained model's spec: env_spec (from /env_spec) | params
     env: chemical            # spec_source = params: chemical | magnetic

@@ -196,6 +196,9 @@ class DynamicsModel(nn.Module):
     #: every this many updates the training loop passes a held-out batch to
     #: :meth:`observe_held_out` (0: never; CDL's CMI updates)
     held_out_every: int = 0
+    #: whether the training loop passes the replay buffer to :meth:`observe_data` after
+    #: adding episodes (GRADER's discovery)
+    wants_data: ClassVar[bool] = False
 
     def __init__(self, spec: FactoredSpec, config: Any, seed: int = 0) -> None:
         super().__init__()
@@ -569,6 +572,9 @@ class DynamicsModel(nn.Module):
 
     def observe_held_out(self, batch: SequenceBatch) -> None:
         """Take a batch of held-out (eval-split) sequences; see :attr:`held_out_every`."""
+
+    def observe_data(self, buffer: Any) -> None:
+        """See the replay buffer after new episodes arrived; see :attr:`wants_data`."""
 
     def train_step(
         self, batch: SequenceBatch, optimizer: torch.optim.Optimizer

@@ -178,6 +178,21 @@ class CDLConfig(MaskedNetConfig):
 
 
 @dataclass
+class GRADERConfig(MaskedNetConfig):
+    """GRADER: the masked network with a global graph from chi-square tests on the stored
+    data (discovery every 10 episodes, p < 0.01; GRADER's defaults)."""
+
+    discover_every: int = 10
+    p_value: float = 0.01
+
+    def check(self) -> None:
+        super().check()
+        _positive(self, "discover_every")
+        if not 0.0 < self.p_value < 1.0:
+            raise ConfigError("p_value must be in (0, 1)")
+
+
+@dataclass
 class ModularConfig(CommonConfig):
     """Modular, design (i): one independent MLP per next-state variable."""
 
@@ -223,6 +238,7 @@ CONFIGS: dict[str, type[CommonConfig]] = {
     "ncd": NCDConfig,
     "oracle": OracleConfig,
     "cdl": CDLConfig,
+    "grader": GRADERConfig,
     "mlp": MLPConfig,
     "modular": ModularConfig,
     "gnn": GNNConfig,

@@ -424,6 +424,16 @@ class EpisodeReplayBuffer:
         )
         return batch, info
 
+    def transition_classes(self, split: str = "all") -> tuple[np.ndarray, ...]:
+        """Every stored transition of ``split`` as class indices (categorical variables):
+        ``(states [T, Ns], actions [T, Ma], next_states [T, Ns])``, int64."""
+        start = self.valid_starts(1, split)
+        return (
+            self._s_idx[start].astype(np.int64),
+            self._a_idx[start].astype(np.int64),
+            self._s_idx[start + 1].astype(np.int64),
+        )
+
     def local_transition_starts(self) -> np.ndarray:
         """Rows ``t`` (both splits) whose states ``s_t`` and ``s_{t+1}`` are local-context."""
         key = (1, "local")

@@ -544,6 +544,8 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
             m = clock.add("env", m)
             if t == T - 1:
                 buffer.add_episodes(ep_states, ep_actions, ep_graphs, ep_ctx)
+                if model.wants_data:
+                    model.observe_data(buffer)  # GRADER's graph discovery
                 final_success = float(np.mean(np.asarray(info["success"], bool)))
             if step >= init and opt is not None:
                 if updates == 0 and getattr(model, "normalizing", False):

@@ -30,31 +30,21 @@ import torch
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor
 
-from ..base import DynamicsModel, SequenceBatch, StepOutput, variable_nll
+from ..base import SequenceBatch, variable_nll
 from ..config import CDLConfig
-from ..masked import MaskedBlock
+from .common import GlobalGraphModel
 
 MODES = ("full", "drop", "causal")
 
 
-class CDLModel(DynamicsModel):
+class CDLModel(GlobalGraphModel):
     """Masked heads with a global graph from CMI estimates."""
 
     name = "cdl"
 
     def __init__(self, spec: FactoredSpec, config: CDLConfig, seed: int = 0) -> None:
         super().__init__(spec, config, seed)
-        gen = torch.Generator().manual_seed(int(seed))
         c = config
-        self.block = MaskedBlock(
-            spec,
-            feature_dim=c.feature_dim,
-            head_dims=c.head_dims,
-            generator=gen,
-            learn_std=c.learn_std,
-            log_std_min=c.log_std_min,
-            log_std_max=c.log_std_max,
-        )
         self.held_out_every = int(c.cmi_every)
         self.register_buffer("cmi", torch.full((self.N, self.Nin), float(c.cmi_threshold)))
         self_edges = torch.zeros(self.N, self.Nin, dtype=torch.bool)
@@ -67,10 +57,6 @@ class CDLModel(DynamicsModel):
         """The current global graph, bool ``[N, N+M]``."""
         return (self.cmi >= self.config.cmi_threshold) | self._self_edges
 
-    def default_graph(self, B: int, device: torch.device) -> Tensor:
-        """The global graph, for every sample."""
-        return self.graph().to(device)[None].expand(B, -1, -1)
-
     @contextlib.contextmanager
     def _masking(self, mask: Tensor | None) -> Iterator[None]:
         prev, self._mask = self._mask, mask
@@ -79,9 +65,8 @@ class CDLModel(DynamicsModel):
         finally:
             self._mask = prev
 
-    def _step(self, inputs: Tensor, train: bool) -> StepOutput:
-        mask = self._mask if self._mask is not None else self.graph().to(inputs.dtype)
-        return StepOutput(self.block.heads(self.block.features(inputs), mask))
+    def _step_mask(self) -> Tensor:
+        return self._mask if self._mask is not None else self.graph()
 
     # ------------------------------------------------------------------ training
     def _drop_mask(self, B: int, device: torch.device) -> Tensor:

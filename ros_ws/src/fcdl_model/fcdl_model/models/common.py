@@ -6,7 +6,11 @@ import math
 from collections.abc import Sequence
 
 import torch
-from torch import nn
+from fcdl_sim.spec import FactoredSpec
+from torch import Tensor, nn
+
+from ..base import DynamicsModel, StepOutput
+from ..masked import MaskedBlock
 
 
 def vq_linear(n_in: int, n_out: int, bias: bool, gen: torch.Generator) -> nn.Linear:
@@ -44,3 +48,42 @@ def bn_mlp(n_in: int, dims: Sequence[int], n_out: int, gen: torch.Generator) -> 
         prev = d
     layers.append(vq_linear(prev, n_out, True, gen))
     return nn.Sequential(*layers)
+
+
+def masked_block(spec: FactoredSpec, config, gen: torch.Generator, **extra) -> MaskedBlock:  # noqa: ANN001, ANN003
+    """The shared masked block with a masked-network config's sizes and output options
+    (``extra``: the block's optional inputs, e.g. ``dense_out``, ``label_dim``)."""
+    return MaskedBlock(
+        spec,
+        feature_dim=config.feature_dim,
+        head_dims=config.head_dims,
+        generator=gen,
+        learn_std=config.learn_std,
+        log_std_min=config.log_std_min,
+        log_std_max=config.log_std_max,
+        **extra,
+    )
+
+
+class GlobalGraphModel(DynamicsModel):
+    """Masked heads with one graph for every sample (Oracle, CDL, GRADER): subclasses give
+    :meth:`graph`; the loss is the prediction NLL unless they add terms."""
+
+    def __init__(self, spec: FactoredSpec, config, seed: int = 0) -> None:  # noqa: ANN001
+        super().__init__(spec, config, seed)
+        self.block = masked_block(spec, config, torch.Generator().manual_seed(int(seed)))
+
+    def graph(self) -> Tensor:
+        """The global graph, bool ``[N, N+M]``."""
+        raise NotImplementedError
+
+    def _step_mask(self) -> Tensor:
+        """The mask of one step (the graph unless a subclass says otherwise)."""
+        return self.graph()
+
+    def _step(self, inputs: Tensor, train: bool) -> StepOutput:
+        return StepOutput(self.block.heads(self.block.features(inputs), self._step_mask()))
+
+    def default_graph(self, B: int, device: torch.device) -> Tensor:
+        """The global graph, for every sample."""
+        return self.graph().to(device)[None].expand(B, -1, -1)

@@ -20,9 +20,8 @@ from .. import table_cache
 from ..base import DynamicsModel, StepOutput
 from ..config import FCDLConfig
 from ..graph import EdgeStructure, gumbel_sigmoid_hard, threshold_mask
-from ..masked import MaskedBlock
 from ..vq import EMACodebook
-from .common import bn_mlp
+from .common import bn_mlp, masked_block
 
 
 class FCDLModel(DynamicsModel):
@@ -36,16 +35,8 @@ class FCDLModel(DynamicsModel):
         gen = torch.Generator().manual_seed(int(seed))
         c = config
         enc = list(c.vq_encode_dims)
-        self.block = MaskedBlock(
-            spec,
-            feature_dim=c.feature_dim,
-            head_dims=c.head_dims,
-            generator=gen,
-            dense_out=enc[0],
-            label_dim=c.codebook_size if c.code_labeling else 0,
-            learn_std=c.learn_std,
-            log_std_min=c.log_std_min,
-            log_std_max=c.log_std_max,
+        self.block = masked_block(
+            spec, c, gen, dense_out=enc[0], label_dim=c.codebook_size if c.code_labeling else 0
         )
         # encoder after its first layer (which lives in the block): BN -> LReLU -> ...
         self.encoder = bn_mlp(0, enc, c.code_dim, gen)

@@ -22,9 +22,8 @@ import torch
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor
 
-from ..base import DynamicsModel, StepOutput
 from ..config import ConfigError, GRADERConfig
-from ..masked import MaskedBlock
+from .common import GlobalGraphModel
 
 
 def chi_square_p_value(x: np.ndarray, y: np.ndarray) -> float:
@@ -63,27 +62,16 @@ def discover_edges(
     return found
 
 
-class GRADERModel(DynamicsModel):
+class GRADERModel(GlobalGraphModel):
     """Masked heads with a global graph from independence tests."""
 
     name = "grader"
     wants_data = True
 
     def __init__(self, spec: FactoredSpec, config: GRADERConfig, seed: int = 0) -> None:
-        super().__init__(spec, config, seed)
         if any(v.kind != "categorical" for v in (*spec.state, *spec.action)):
             raise ConfigError("model 'grader' needs an all-categorical spec (chi-square tests)")
-        gen = torch.Generator().manual_seed(int(seed))
-        c = config
-        self.block = MaskedBlock(
-            spec,
-            feature_dim=c.feature_dim,
-            head_dims=c.head_dims,
-            generator=gen,
-            learn_std=c.learn_std,
-            log_std_min=c.log_std_min,
-            log_std_max=c.log_std_max,
-        )
+        super().__init__(spec, config, seed)
         candidates = torch.zeros(self.N, self.Nin, dtype=torch.bool)
         candidates[:, : self.N] = torch.ones(self.N, self.N, dtype=torch.bool).tril()
         candidates[:, self.N :] = True
@@ -93,13 +81,6 @@ class GRADERModel(DynamicsModel):
     def graph(self) -> Tensor:
         """The current global graph, bool ``[N, N+M]``."""
         return self.edges
-
-    def default_graph(self, B: int, device: torch.device) -> Tensor:
-        """The global graph, for every sample."""
-        return self.edges.to(device)[None].expand(B, -1, -1)
-
-    def _step(self, inputs: Tensor, train: bool) -> StepOutput:
-        return StepOutput(self.block.heads(self.block.features(inputs), self.edges))
 
     @torch.no_grad()
     def observe_data(self, buffer) -> None:  # noqa: ANN001

@@ -16,8 +16,7 @@ from torch import Tensor
 from ..base import DynamicsModel, StepOutput
 from ..config import NCDConfig
 from ..graph import EdgeStructure, gumbel_sigmoid_hard, threshold_mask
-from ..masked import MaskedBlock
-from .common import bn_mlp
+from .common import bn_mlp, masked_block
 
 
 class NCDModel(DynamicsModel):
@@ -30,16 +29,8 @@ class NCDModel(DynamicsModel):
         gen = torch.Generator().manual_seed(int(seed))
         c = config
         aux = list(c.aux_dims)
-        self.block = MaskedBlock(
-            spec,
-            feature_dim=c.feature_dim,
-            head_dims=c.head_dims,
-            generator=gen,
-            dense_out=aux[0],
-            label_dim=self.Nin if c.code_labeling else 0,
-            learn_std=c.learn_std,
-            log_std_min=c.log_std_min,
-            log_std_max=c.log_std_max,
+        self.block = masked_block(
+            spec, c, gen, dense_out=aux[0], label_dim=self.Nin if c.code_labeling else 0
         )
         self.edges = EdgeStructure(self.N, self.M, c.learn_upper, c.learn_action)
         self.aux_net = bn_mlp(0, aux, self.edges.num_learned, gen)

@@ -10,9 +10,8 @@ import torch
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor
 
-from ..base import DynamicsModel, StepOutput
 from ..config import ConfigError, OracleConfig
-from ..masked import MaskedBlock
+from .common import GlobalGraphModel
 
 
 def global_mask(spec: FactoredSpec, who: str) -> Tensor:
@@ -23,30 +22,17 @@ def global_mask(spec: FactoredSpec, who: str) -> Tensor:
     return torch.as_tensor(graph, dtype=torch.float32)
 
 
-class OracleModel(DynamicsModel):
+class OracleModel(GlobalGraphModel):
     """Masked heads with the ground-truth global mask."""
 
     name = "oracle"
 
     def __init__(self, spec: FactoredSpec, config: OracleConfig, seed: int = 0) -> None:
         super().__init__(spec, config, seed)
-        gen = torch.Generator().manual_seed(int(seed))
-        c = config
-        self.block = MaskedBlock(
-            spec,
-            feature_dim=c.feature_dim,
-            head_dims=c.head_dims,
-            generator=gen,
-            learn_std=c.learn_std,
-            log_std_min=c.log_std_min,
-            log_std_max=c.log_std_max,
-        )
         self.register_buffer("mask", global_mask(spec, self.name), persistent=False)
 
-    def _step(self, inputs: Tensor, train: bool) -> StepOutput:
-        params = self.block.heads(self.block.features(inputs), self.mask)
-        return StepOutput(params)
+    def graph(self) -> Tensor:
+        return self.mask > 0.5
 
-    def default_graph(self, B: int, device: torch.device) -> Tensor:
-        """The global graph, for every sample."""
-        return (self.mask > 0.5).to(device)[None].expand(B, -1, -1)
+    def _step_mask(self) -> Tensor:
+        return self.mask

@@ -272,8 +272,10 @@ def test_gumbel_sigmoid_hard_fixed_entries_and_gradient() -> None:
 @pytest.mark.parametrize("spec_name", ["chemical", "mixed"])
 def test_protocol_shapes(name: str, spec_name: str) -> None:
     spec = chemical_spec() if spec_name == "chemical" else mixed_spec()
-    if name == "grader" and spec_name == "mixed":
-        pytest.skip("GRADER's chi-square tests need categorical variables (tested to refuse)")
+    if name == "grader" and spec_name == "mixed":  # chi-square tests need categorical data
+        with pytest.raises(ConfigError, match="all-categorical"):
+            build_model(name, spec, SMALL[name], seed=0)
+        return
     model = build_model(name, spec, SMALL[name], seed=0)
     gen = torch.Generator().manual_seed(1)
     B, H = 6, 3

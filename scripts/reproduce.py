@@ -41,6 +41,7 @@ for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
 import numpy as np  # noqa: E402
 from fcdl_planner.config import ConfigError, load_config  # noqa: E402
 from fcdl_planner.mbrl import RunFiles, flatten_eval, train  # noqa: E402
+from fcdl_planner.records import export_record  # noqa: E402
 
 # Paper values from docs/paper_numbers.md (ICLR-2024 submission version of the paper, read by a
 # teammate; its std assignment is partly uncertain, see that file). The issue text quotes the
@@ -128,14 +129,30 @@ for _table, _rule, _src, _cols in (
             PAPER[(_table, _rule, _m, _c)] = _v + ("%" if _table == "accuracy" else "")
 
 
+# Method-label suffixes: a variant of a method under its own row (and record folder).
+#   _k<K>  FCDL/NCD with codebook_size K (Table 3);
+#   _free  FCDL/NCD learning the whole graph, without the fixed causal-order prior (the upper
+#          triangle and the action column learned, as CDL and GRADER do): the fairness ablation.
+VARIANTS = {"free": {"learn_upper": True, "learn_action": True}}
+
+
 def parse_method(label: str) -> tuple[str, dict[str, Any]]:
-    """``fcdl`` -> ("fcdl", {}); ``fcdl_k4`` -> ("fcdl", {"codebook_size": 4})."""
-    name, _, k = label.partition("_k")
-    if k:
-        if not k.isdigit():
-            raise ConfigError(f"method {label!r}: expected <name>_k<codebook size>")
-        return name, {"codebook_size": int(k)}
-    return label, {}
+    """``fcdl`` -> ("fcdl", {}); ``fcdl_k4`` -> ("fcdl", {"codebook_size": 4});
+    ``ncd_free`` -> ("ncd", {"learn_upper": True, "learn_action": True})."""
+    name, *suffixes = label.split("_")
+    mcfg: dict[str, Any] = {}
+    for suf in suffixes:
+        if suf in VARIANTS:
+            mcfg.update(VARIANTS[suf])
+        elif suf.startswith("k") and suf[1:].isdigit():
+            mcfg["codebook_size"] = int(suf[1:])
+        else:
+            raise ConfigError(
+                f"method {label!r}: unknown suffix {suf!r} (known: _k<K>, "
+                + ", ".join(f"_{v}" for v in VARIANTS)
+                + ")"
+            )
+    return name, mcfg
 
 
 LEVELS = (("n2", "test1"), ("n4", "test2"), ("n6", "test3"))
@@ -351,6 +368,45 @@ def plot_comparison(root: Path, runs: dict[tuple[str, str], list[Path]], path: P
     plt.close(fig)
 
 
+def _job(cfg: dict[str, Any], out: Path, method: str, records: Path | None) -> str:
+    """Run one configuration (:func:`run_one`), then export its record once it has finished."""
+    msg = run_one(cfg, out)
+    if records is not None and (out / "done.json").exists():
+        msg += f"; record {export_record(out, records, method)}"
+    return msg
+
+
+def _nice(niceness: int) -> None:
+    if niceness:
+        os.nice(niceness)
+
+
+def execute(jobs: list[tuple[str, dict[str, Any], Path, str]], workers: int, niceness: int,
+            records: Path | None) -> None:  # fmt: skip
+    """Run ``(label, cfg, out, method)`` jobs: in this process (``workers`` = 1) or in a pool
+    of ``workers`` fresh processes (one per run, ``nice``-d by ``niceness``)."""
+    if workers <= 1:
+        _nice(niceness)
+        for label, cfg, out, method in jobs:
+            print(f"[{label}] {_job(cfg, out, method, records)}", flush=True)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_nice, initargs=(niceness,), max_tasks_per_child=1
+    ) as pool:
+        futures = {
+            pool.submit(_job, cfg, out, method, records): label for label, cfg, out, method in jobs
+        }
+        for fut in as_completed(futures):
+            try:
+                print(f"[{futures[fut]}] {fut.result()}", flush=True)
+            except Exception as exc:  # noqa: BLE001 - report and go on with the other runs
+                print(f"[{futures[fut]}] failed: {exc!r}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--methods", default="fcdl,ncd,oracle,mlp", help="comma-separated")
@@ -366,6 +422,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--finished-only", action="store_true", help="tabulate finished runs only (done.json)"
     )
+    p.add_argument("--jobs", type=int, default=1, help="runs side by side (fresh processes)")
+    p.add_argument("--nice", type=int, default=10, help="niceness of the runs (0: none)")
+    p.add_argument(
+        "--records",
+        default=None,
+        help="write each finished run's compact record under this folder (e.g. results)",
+    )
     args = p.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     rules = [r for r in args.rules.split(",") if r]
@@ -375,10 +438,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         seeds = [int(s) for s in args.seeds.split(",") if s]
     root = Path(args.root)
+    records = Path(args.records) if args.records else None
     runs: dict[tuple[str, str], list[Path]] = {}
-    for rule in rules:
-        for method in methods:
-            for seed in seeds:
+    jobs: list[tuple[str, dict[str, Any], Path, str]] = []
+    for rule in rules:  # seed-major: with several jobs, every method's seed 1 comes first
+        for seed in seeds:
+            for method in methods:
                 out = run_dir(root, rule, method, seed, args.steps)
                 runs.setdefault((rule, method), []).append(out)
                 if args.tables_only:
@@ -400,7 +465,17 @@ def main(argv: list[str] | None = None) -> int:
                 except ConfigError as exc:
                     print(f"config error: {exc}", file=sys.stderr)
                     return 2
-                print(f"[{rule} {method} s{seed}] {run_one(cfg, out)}", flush=True)
+                if args.jobs > 1:
+                    cfg["train"]["progress"] = False  # one bar per run would interleave
+                jobs.append((f"{rule} {method} s{seed}", cfg, out, method))
+    if jobs:
+        print(
+            f"[reproduce] {len(jobs)} runs, {args.jobs} side by side, torch threads per run "
+            f"{jobs[0][1]['torch_threads'] or 'default'}, nice {args.nice}; "
+            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}",
+            flush=True,
+        )
+        execute(jobs, args.jobs, args.nice, records)
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for key, dirs in runs.items():
         for d in dirs:

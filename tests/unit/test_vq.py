@@ -148,3 +148,25 @@ def test_fcdl_with_revival_and_kmeans_trains() -> None:
     assert bool(model.codebook.initialized)
     assert int(model.codebook.num_updates) == 3  # one EMA update per roll-out step
     assert logs["codes_used"] >= 2
+
+
+def test_ema_arithmetic_asymmetric_decay() -> None:
+    """Decay 0.9 (where g and 1 - g differ), K = 2, D = 1, eps 0.1, one update.
+
+    Start: e = (0, 10), m = E, N = 0, usage 0. Batch h = 1, 3 -> both code 0;
+    n = (2, 0 -> 1); N = 0.9 * 0 + 0.1 * n = (0.2, 0.1); m = 0.9 * (0, 10) + 0.1 * (4, 0)
+    = (0.4, 9); n_tot = 0.3; N~ = (N + 0.1) / 0.5 * 0.3 = (0.18, 0.12); e = (20/9, 75).
+    usage = 0.1 * (2, 0) / 2 = (0.1, 0), bias-corrected by 1 - 0.9 -> (1, 0).
+    """
+    book = _book(2, 1, decay=0.9, eps=0.1).double()
+    book.embed.copy_(torch.tensor([[0.0, 10.0]], dtype=torch.double))
+    book.embed_sum.copy_(book.embed)
+    book.train()
+    _, z, _ = book(torch.tensor([[1.0], [3.0]], dtype=torch.double))
+    assert z.tolist() == [0, 0]
+    d = torch.double
+    assert torch.allclose(book.cluster_size, torch.tensor([0.2, 0.1], dtype=d))
+    assert torch.allclose(book.embed_sum, torch.tensor([[0.4, 9.0]], dtype=d))
+    assert torch.allclose(book.embed, torch.tensor([[20 / 9, 75.0]], dtype=d))
+    assert torch.allclose(book.usage, torch.tensor([0.1, 0.0], dtype=d))
+    assert torch.allclose(book.usage_fraction(), torch.tensor([1.0, 0.0], dtype=d))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import sys
 
 _M_TRIM_THRESHOLD = -1
@@ -37,3 +38,23 @@ def keep_freed_memory() -> bool:
         return False
     _done = ok
     return ok
+
+
+def thread_layout(requested: int) -> str:
+    """One line saying how many torch threads this process uses, of how many cores, and the
+    machine's load (what ``train``, ``train_offline`` and ``reproduce`` print at start)."""
+    import torch
+
+    cores = os.cpu_count() or 1
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    used = torch.get_num_threads()
+    how = "torch default" if not requested else "torch_threads"
+    return (
+        f"[threads] torch {used} ({how}), interop {torch.get_num_interop_threads()}; "
+        f"{cores} cores, load {load:.2f}"
+        + (
+            "; more threads than idle cores: expect slow-down"
+            if used > max(cores - load, 1)
+            else ""
+        )
+    )

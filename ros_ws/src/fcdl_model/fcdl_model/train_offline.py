@@ -70,7 +70,7 @@ DEFAULTS: dict[str, Any] = {
         "n_step": 3,
         "eval_every": 500,
         "checkpoint_every": 500,
-        "torch_threads": 0,  # 0: leave torch's default
+        "torch_threads": 1,  # 1: deterministic across machines; 0: torch's default
     },
     "replay": {"capacity": 1_000_000, "train_fraction": 0.9, "max_sample_time": 128},
     "eval": {"id_batch": 256, "ood_batch": 1024, "shd_batch": 1024, "n_step": 3},
@@ -417,7 +417,7 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
 
     from . import build_model
     from .checkpoint import load_checkpoint, save_checkpoint
-    from .runtime import keep_freed_memory
+    from .runtime import keep_freed_memory, thread_layout
 
     keep_freed_memory()
     t_start = time.time()
@@ -426,6 +426,7 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
     tr = cfg["train"]
     if tr["torch_threads"]:
         torch.set_num_threads(int(tr["torch_threads"]))
+    print(thread_layout(tr["torch_threads"]), file=sys.stderr, flush=True)
     device = torch.device(args.device)
 
     magnetic = args.env == "magnetic"

@@ -3,7 +3,7 @@
 seed: 1
 device: cpu
 run_dir: null            # null: runs/<env>_<rule>_<model>_s<seed>
-torch_threads: 0         # 0: torch default
+torch_threads: 1         # 1: deterministic across machines, no oversubscription; 0: torch default
 env:
   name: chemical
   rule: full_fork        # full_fork | full_chain
@@ -17,8 +17,7 @@ env:
 model:
   name: fcdl             # fcdl | ncd | oracle | mlp | modular | gnn
   config: {}             # model hyperparameters, passed to fcdl_model.build_model
-  lr: 1.0e-4
-  grad_clip: 20000.0
+                         # (incl. the optimizer's lr: 1e-4 and grad_clip_norm: 20000)
   batch_size: 256        # sequences per update
   n_step: 3              # open-loop prediction steps per sequence
 train:

@@ -36,7 +36,9 @@ DEFAULTS: dict[str, Any] = {
     "seed": 1,
     "device": "cpu",
     "run_dir": None,  # None: runs/<env>_<rule>_<model>_s<seed>
-    "torch_threads": 0,  # 0: leave torch's default
+    # 1: deterministic across machines (the thread count changes float reduction order) and
+    # no oversubscription when runs share the cores; 0: torch's default (all cores)
+    "torch_threads": 1,
     "env": {
         "name": "chemical",
         "rule": "full_fork",
@@ -50,9 +52,9 @@ DEFAULTS: dict[str, Any] = {
     },
     "model": {
         "name": "fcdl",
-        "config": {},  # passed to fcdl_model.build_model
-        "lr": 1.0e-4,
-        "grad_clip": 20000.0,
+        # passed to fcdl_model.build_model; the single source of the optimizer settings too
+        # (model.config.lr, model.config.grad_clip_norm)
+        "config": {},
         "batch_size": 256,
         "n_step": 3,
     },
@@ -86,6 +88,13 @@ ENV_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# Keys that moved: giving the old one is an error naming the new one (one source per setting).
+MOVED_KEYS = {
+    "model.lr": "model.config.lr",
+    "model.grad_clip": "model.config.grad_clip_norm",
+}
+
+
 class ConfigError(ValueError):
     """Invalid configuration; the message starts with the dotted key."""
 
@@ -93,6 +102,8 @@ class ConfigError(ValueError):
 def _merge(base: dict[str, Any], update: Mapping[str, Any], prefix: str = "") -> None:
     for key, value in update.items():
         dotted = f"{prefix}{key}"
+        if dotted in MOVED_KEYS:
+            raise ConfigError(f"{dotted}: no longer a key; set {MOVED_KEYS[dotted]} instead")
         if key not in base:
             raise ConfigError(f"{dotted}: unknown key (known: {sorted(base)})")
         if dotted in FREE_KEYS:
@@ -182,8 +193,6 @@ def validate(cfg: dict[str, Any]) -> dict[str, Any]:
     need(env["seed_stride"] >= 1, "env.seed_stride", "must be >= 1")
     need(0.0 <= env["train_flag_prob"] <= 1.0, "env.train_flag_prob", "must be in [0, 1]")
     need(model["name"] in MODEL_NAMES, "model.name", f"must be one of {MODEL_NAMES}")
-    need(model["lr"] > 0, "model.lr", "must be > 0")
-    need(model["grad_clip"] > 0, "model.grad_clip", "must be > 0")
     need(model["batch_size"] >= 1, "model.batch_size", "must be >= 1")
     need(model["n_step"] >= 1, "model.n_step", "must be >= 1")
     need(train["total_steps"] >= 1, "train.total_steps", "must be >= 1")

@@ -142,11 +142,14 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def _env_seeds(seed: int, num: int, stride: int, episode: int = 0) -> list[int]:
-    """Per-copy reset seeds. Episode 0 uses ``seed + stride * k`` (the reference's per-copy
-    seeds); later training episodes add ``10**6 * episode`` so that they never coincide with
-    the test envs' seeds (``seed + stride * k``) for fewer than 100 copies."""
-    return [int(seed + stride * k + 1_000_000 * episode) for k in range(num)]
+def _env_seeds(seed: int, num: int, stride: int, episode: int | None = None) -> list[int]:
+    """Per-copy reset seeds: two streams that never meet for fewer than 100 copies.
+
+    Test envs (``episode=None``) use ``seed + stride * k``, the reference's per-copy seeds, at
+    every evaluation. Training episode ``e`` (from 0) adds ``10**6 * (e + 1)``, so no training
+    episode starts from a test episode's initial state and goal."""
+    offset = 0 if episode is None else 1_000_000 * (int(episode) + 1)
+    return [int(seed + stride * k + offset) for k in range(num)]
 
 
 def _obs(obs: Any) -> tuple[torch.Tensor, torch.Tensor]:
@@ -396,8 +399,10 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
     """Run (or resume) the MBRL loop of ``cfg`` in ``run_dir``; returns the final summary."""
     from fcdl_model import build_model
     from fcdl_model.replay import EpisodeReplayBuffer
-    from fcdl_model.runtime import keep_freed_memory
+    from fcdl_model.runtime import keep_freed_memory, thread_layout
     from tqdm import tqdm
+
+    from fcdl_planner.records import end_segment, start_segment
 
     keep_freed_memory()
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
@@ -413,6 +418,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
     dump_config(cfg, run_dir / "config.yaml")
     if cfg["torch_threads"]:
         torch.set_num_threads(int(cfg["torch_threads"]))
+    print(thread_layout(cfg["torch_threads"]), file=sys.stderr, flush=True)
     seed = int(cfg["seed"])
     device = torch.device(cfg["device"])
     E = int(cfg["env"]["num_envs"])
@@ -444,8 +450,8 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
     wall0 = 0.0
     last_model_eval: dict[str, Any] | None = None
     recent: list[float] = []
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=cfg["model"]["lr"]) if params else None
+    params = model.trainable_parameters()
+    opt = model.make_optimizer()  # model.config.lr; None without trainable parameters
     if ckpt is not None:
         st = torch.load(ckpt / "loop_state.pt", map_location="cpu", weights_only=True)
         model.load_state_dict(st["model"])
@@ -493,6 +499,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
         _save_checkpoint(run_dir, {"tensors": tensors, "json": js}, model, buffer)
         clock.add("checkpoint", m)
 
+    start_segment(run_dir, step)
     t_start = time.time()
     setting = cfg["env"]["rule"] if glue.name == "chemical" else glue.name
     bar = tqdm(
@@ -562,7 +569,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
                     loss, logs = model.loss(batch)
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
-                    gn = torch.nn.utils.clip_grad_norm_(params, cfg["model"]["grad_clip"])
+                    gn = torch.nn.utils.clip_grad_norm_(params, model.config.grad_clip_norm)
                     opt.step()
                     updates += 1
                     if model.held_out_every and updates % model.held_out_every == 0:
@@ -629,6 +636,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
                 break
     bar.close()
     glue.close()
+    end_segment(run_dir, step)
     wall = wall0 + time.time() - t_start
     timing = clock.wall
     per_step = {k: v / max(step, 1) for k, v in timing.items()}

@@ -124,8 +124,9 @@ class ChemicalTask:
             model, tr, self.spec, self.noise_fn(), levels, cfg["env"]["noise_scale"], rng
         )
         out["ood"] = {t: {"accuracy": v.get("accuracy")} for t, v in ood.items()}
-        # code usage: ID = eval-split sequences' first transitions; OOD = test1-noisy inputs
-        idb = buffer.sample_transitions(cfg["train"]["ood_batch_size"], False, "all", rng)
+        # code usage: ID = one-step transitions of the eval split (held-out episodes, clean
+        # inputs); OOD = the local-context batch with test1's noisy inputs
+        idb = buffer.sample_transitions(cfg["train"]["ood_batch_size"], False, "eval", rng)
         usage = {"ID": M.code_usage(model, idb.state, idb.action)}
         if levels:
             first = next(iter(levels))

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The paper-budget Chemical study (issue 18), in the order its phases should finish. Every
+# phase is one scripts/reproduce.py call: finished runs are skipped (their records exist),
+# interrupted ones resume from their last checkpoint, so rerunning this script continues the
+# study. Two runs side by side, one torch thread each, nice 10 (measured the fastest layout on
+# 2 cores: docs/results.md, "Thread layout").
+#
+# All runs of the study use one commit's code: run this from a git worktree of that commit
+# (the records name it; the tables list the commits of their cells):
+#
+#   git worktree add ../study <commit>          # once; the study commit is in docs/results.md
+#   cd ../study && bash scripts/study.sh /path/to/main
+#
+# Arguments: the checkout whose results/ receives the records (default: this one) and, as
+# STUDY_JOBS / STUDY_NICE in the environment, the layout.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+DEST="$(cd "${1:-$ROOT}" && pwd)"
+PY="${STUDY_PYTHON:-$DEST/.venv/bin/python}"
+JOBS="${STUDY_JOBS:-2}"
+NICE="${STUDY_NICE:-10}"
+cd "$ROOT"
+run() {
+  "$PY" scripts/reproduce.py --jobs "$JOBS" --nice "$NICE" --steps 16100 \
+    --root "$DEST/runs/study" --records "$DEST/results" --finished-only "$@"
+}
+# 1. full-fork: the headline comparison first, seeds interleaved
+run --rules full_fork --methods fcdl,ncd --seeds 1-3
+run --rules full_fork --methods mlp,oracle --seeds 1-3
+run --rules full_fork --methods fcdl,ncd --seeds 4-5
+# 2. full-chain
+run --rules full_chain --methods fcdl,ncd --seeds 1-3
+run --rules full_chain --methods mlp,oracle --seeds 1-3
+run --rules full_chain --methods fcdl,ncd --seeds 4-5
+# 3. fairness ablation: FCDL and NCD without the causal-order prior
+run --rules full_fork --methods fcdl_free,ncd_free --seeds 1-3
+# 4. CDL (both rules)
+run --rules full_fork,full_chain --methods cdl --seeds 1-3

@@ -455,8 +455,6 @@ def main(argv: list[str] | None = None) -> int:
                     return 2
                 setting = ["env.name=magnetic"] if rule == "magnetic" else [f"env.rule={rule}"]
                 extra = [f"model.name={name}", *setting, f"seed={seed}"]
-                if mcfg:
-                    extra.append(f"model.config={json.dumps(mcfg)}")
                 extra.append(f"train.total_steps={args.steps}")
                 if args.init_steps is not None:
                     extra.append(f"train.init_steps={args.init_steps}")
@@ -465,6 +463,8 @@ def main(argv: list[str] | None = None) -> int:
                 except ConfigError as exc:
                     print(f"config error: {exc}", file=sys.stderr)
                     return 2
+                # the variant's keys win over a --set model.config={...} (which replaces it)
+                cfg["model"]["config"] = {**cfg["model"]["config"], **mcfg}
                 if args.jobs > 1:
                     cfg["train"]["progress"] = False  # one bar per run would interleave
                 jobs.append((f"{rule} {method} s{seed}", cfg, out, method))

@@ -22,7 +22,7 @@ NICE="${STUDY_NICE:-10}"
 cd "$ROOT"
 run() {
   "$PY" scripts/reproduce.py --jobs "$JOBS" --nice "$NICE" --steps 16100 \
-    --root "$DEST/runs/study" --records "$DEST/results" --finished-only "$@"
+    --root "$DEST/runs/study" --records "$DEST/results" "$@"
 }
 # 1. full-fork: the headline comparison first, seeds interleaved
 run --rules full_fork --methods fcdl,ncd --seeds 1-3

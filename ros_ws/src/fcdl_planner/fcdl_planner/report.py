@@ -1,0 +1,430 @@
+"""Tables 1-2 of the paper and learning curves, built from committed run records alone.
+
+Input: the records of :mod:`fcdl_planner.records` (``results/<env>/<rule>/<method>/seed<k>/``).
+Per run two summaries are reported: the **last evaluation** and the **mean of the last three
+evaluations**. Across seeds: mean, sample standard deviation (ddof = 1) and a 95 % Student-t
+confidence interval of the mean; for FCDL against each baseline the difference of means with
+its 95 % Welch confidence interval and whether that interval excludes zero.
+
+``Train (n = 0)`` is the mean return of the 40 training episodes before the evaluation
+(collected with the planner's epsilon = 0.05 exploration), as the release logs it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FULL_BUDGET = 16_100  # the release's loop steps (1,000 warm-up + 15,100 CEM + update)
+LEVELS = (("n2", "test1"), ("n4", "test2"), ("n6", "test3"))
+REWARD_COLS = ("train", "test1/return", "test2/return", "test3/return")
+ACCURACY_COLS = ("id/accuracy", "ood/test1/accuracy", "ood/test2/accuracy", "ood/test3/accuracy")
+SUMMARIES = {"last": "last evaluation", "last3": "mean of the last three evaluations"}
+METHOD_ORDER = ("mlp", "modular", "gnn", "nps", "cdl", "grader", "oracle", "ncd", "fcdl")
+
+# Paper Tables 1-2 (ICLR-2024 text, 8 seeds; docs/paper_numbers.md): per rule and method,
+# reward (train, n=2, n=4, n=6) and accuracy in % (ID, n=2, n=4, n=6).
+PAPER_REWARD: dict[str, dict[str, tuple[float, ...]]] = {
+    "full_fork": {
+        "mlp": (19.00, 6.49, 5.93, 6.84),
+        "modular": (18.55, 6.05, 5.65, 6.43),
+        "gnn": (18.60, 6.61, 6.15, 6.95),
+        "nps": (7.71, 5.82, 5.75, 5.54),
+        "cdl": (18.95, 9.37, 8.23, 9.50),
+        "grader": (18.65, 9.27, 8.79, 10.61),
+        "oracle": (19.64, 7.83, 8.04, 9.66),
+        "ncd": (19.30, 10.95, 9.11, 10.32),
+        "fcdl": (19.28, 15.27, 14.73, 13.62),
+    },
+    "full_chain": {
+        "mlp": (17.91, 7.39, 6.63, 6.78),
+        "modular": (17.37, 6.61, 7.01, 7.04),
+        "gnn": (16.97, 6.89, 6.38, 6.56),
+        "nps": (8.20, 6.92, 6.88, 6.80),
+        "cdl": (17.95, 8.71, 8.65, 10.23),
+        "grader": (17.71, 8.69, 8.75, 10.14),
+        "oracle": (17.79, 8.47, 8.85, 10.29),
+        "ncd": (18.27, 9.60, 8.86, 10.32),
+        "fcdl": (17.22, 13.36, 12.35, 12.00),
+    },
+}
+PAPER_ACCURACY: dict[str, dict[str, tuple[float, ...]]] = {
+    "full_fork": {
+        "mlp": (88.31, 31.11, 30.44, 32.39),
+        "modular": (89.24, 26.53, 24.73, 26.73),
+        "gnn": (88.81, 36.29, 25.80, 21.58),
+        "nps": (58.34, 40.56, 26.81, 23.02),
+        "cdl": (89.22, 35.59, 35.82, 42.22),
+        "grader": (87.75, 37.93, 38.94, 45.74),
+        "oracle": (89.63, 33.87, 36.48, 42.47),
+        "ncd": (90.07, 41.60, 37.47, 42.27),
+        "fcdl": (89.46, 66.44, 58.49, 49.09),
+    },
+    "full_chain": {
+        "mlp": (84.38, 28.66, 26.52, 24.15),
+        "modular": (85.92, 25.24, 24.94, 25.09),
+        "gnn": (85.41, 29.22, 23.28, 20.53),
+        "nps": (58.48, 38.73, 27.69, 24.45),
+        "cdl": (86.85, 34.90, 36.52, 42.06),
+        "grader": (84.24, 36.82, 37.41, 43.48),
+        "oracle": (85.76, 34.63, 38.31, 42.87),
+        "ncd": (85.63, 40.04, 37.47, 41.19),
+        "fcdl": (86.07, 60.34, 56.64, 53.29),
+    },
+}
+
+
+# ---------------------------------------------------------------------------------- statistics
+@dataclass(frozen=True)
+class Stats:
+    """Mean, sample std (ddof = 1) and the 95 % t confidence interval of the mean."""
+
+    n: int
+    mean: float
+    std: float
+    lo: float
+    hi: float
+
+
+def t_quantile(df: float, q: float = 0.975) -> float:
+    """Student-t quantile (scipy)."""
+    from scipy.stats import t
+
+    return float(t.ppf(q, df))
+
+
+def summarize(values: Iterable[float]) -> Stats | None:
+    """:class:`Stats` of the finite values (None when there are none)."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], float)
+    if x.size == 0:
+        return None
+    m = float(x.mean())
+    if x.size == 1:
+        return Stats(1, m, math.nan, math.nan, math.nan)
+    s = float(x.std(ddof=1))
+    h = t_quantile(x.size - 1) * s / math.sqrt(x.size)
+    return Stats(int(x.size), m, s, m - h, m + h)
+
+
+def welch_difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float] | None:
+    """``(mean(a) - mean(b), lo, hi)``: the 95 % Welch (unequal variances) interval; None when
+    either side has fewer than two values or both have zero variance."""
+    x, y = np.asarray(a, float), np.asarray(b, float)
+    if x.size < 2 or y.size < 2:
+        return None
+    vx, vy = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    d = float(x.mean() - y.mean())
+    if vx + vy == 0:
+        return None
+    df = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1))
+    h = t_quantile(df) * math.sqrt(vx + vy)
+    return d, d - h, d + h
+
+
+# ---------------------------------------------------------------------------------- per run
+def _flat(ev: Mapping[str, Any]) -> dict[str, float | None]:
+    model = ev.get("model") or {}
+    row: dict[str, float | None] = {}
+    for task, v in (ev.get("downstream") or {}).items():
+        row[f"{task}/return"] = v["return"]
+    row["id/accuracy"] = (model.get("id") or {}).get("accuracy")
+    for task, v in (model.get("ood") or {}).items():
+        row[f"ood/{task}/accuracy"] = v.get("accuracy")
+    return row
+
+
+def _train_return(rec: Mapping[str, Any], step: int) -> float | None:
+    eps = rec["episodes"]
+    vals = [r for s, r in zip(eps["step"], eps["return_mean"]) if s <= step][-40:]
+    return float(np.mean(vals)) if vals else None
+
+
+def run_summary(rec: Mapping[str, Any], how: str = "last") -> dict[str, float | None]:
+    """The table metrics of one record: its last evaluation (``how="last"``) or the mean of its
+    last three evaluations (``"last3"``; ID/OOD accuracy exist only after the warm-up)."""
+    evals = rec["evals"]
+    if not evals:
+        return {}
+    chosen = evals[-1:] if how == "last" else evals[-3:]
+    rows = [{**_flat(e), "train": _train_return(rec, e["step"])} for e in chosen]
+    out: dict[str, float | None] = {}
+    for key in (*REWARD_COLS, *ACCURACY_COLS, "test/return"):
+        vals = [r.get(key) for r in rows if r.get(key) is not None]
+        out[key] = float(np.mean(vals)) if vals else None
+    return out
+
+
+# ---------------------------------------------------------------------------------- tables
+def group(
+    records: Iterable[Mapping[str, Any]], budget: int, env: str = "chemical"
+) -> dict[tuple[str, str], list]:
+    """Finished records of ``env`` at ``budget`` loop steps by ``(rule, method)``, seed order
+    (Magnetic's rule is ``magnetic``)."""
+    out: dict[tuple[str, str], list] = {}
+    for r in records:
+        if r["env"] == env and r["total_steps"] == budget and r["finished_step"] >= budget:
+            out.setdefault((r["rule"], r["method"]), []).append(r)
+    for v in out.values():
+        v.sort(key=lambda r: r["seed"])
+    return out
+
+
+def _methods(groups: Mapping[tuple[str, str], list], rule: str) -> list[str]:
+    present = {m for r, m in groups if r == rule}
+
+    def order(m: str) -> tuple[int, str]:
+        base = m.split("_")[0]
+        return (METHOD_ORDER.index(base) if base in METHOD_ORDER else -1, m)
+
+    return sorted(present, key=order)
+
+
+def _fmt(s: Stats | None, pct: bool) -> str:
+    if s is None:
+        return "—"
+    k = 100.0 if pct else 1.0
+    if s.n == 1:
+        return f"{k * s.mean:.1f}" if pct else f"{s.mean:.2f}"
+    if pct:
+        return f"{k * s.mean:.1f} ± {k * s.std:.1f} [{k * s.lo:.1f}, {k * s.hi:.1f}]"
+    return f"{s.mean:.2f} ± {s.std:.2f} [{s.lo:.2f}, {s.hi:.2f}]"
+
+
+# Table 3 (ICLR text): codebook-size ablation, full-fork downstream reward n = 2 / 4 / 6
+PAPER_K_ABLATION = {
+    2: (13.44, 12.86, 12.99),
+    4: (15.73, 16.50, 12.40),
+    8: (14.95, 15.03, 13.42),
+    16: (15.27, 14.73, 13.62),
+    32: (16.12, 14.35, 14.79),
+}
+PAPER_MAGNETIC = {  # Table 1, Magnetic (train, test)
+    "mlp": (8.37, 0.86),
+    "modular": (8.45, 0.88),
+    "gnn": (8.53, 0.92),
+    "nps": (3.13, 0.91),
+    "cdl": (8.75, 1.10),
+    "oracle": (8.42, 0.95),
+    "ncd": (8.48, 1.31),
+    "fcdl": (8.52, 4.81),
+}
+
+
+def _paper(table: Mapping[str, Mapping[str, tuple[float, ...]]], rule: str, m: str, i: int):
+    """The paper's value for method label ``m`` (variants ``_free`` have none; ``fcdl_k<K>``
+    takes Table 3's reward cells)."""
+    vals = table.get(rule, {}).get(m)
+    if vals is None and m.startswith("fcdl_k") and table is PAPER_REWARD and i > 0:
+        k = m[len("fcdl_k") :]
+        if rule == "full_fork" and k.isdigit() and int(k) in PAPER_K_ABLATION:
+            return f"{PAPER_K_ABLATION[int(k)][i - 1]:.2f}"
+    return "—" if vals is None else f"{vals[i]:.2f}"
+
+
+def _values(recs: list, how: str, key: str) -> list[float]:
+    return [v for v in (run_summary(r, how).get(key) for r in recs) if v is not None]
+
+
+def _seeds(recs: list) -> str:
+    return ",".join(str(r["seed"]) for r in recs)
+
+
+def results_table(groups, rule: str, how: str, which: str) -> list[str]:
+    """Markdown rows of Table 1 (``which="reward"``) or Table 2 (``"accuracy"``)."""
+    cols, paper = (
+        (REWARD_COLS, PAPER_REWARD) if which == "reward" else (ACCURACY_COLS, PAPER_ACCURACY)
+    )
+    heads = ("Train (n=0)", "n=2", "n=4", "n=6")
+    if which == "accuracy":
+        heads = ("ID (n=0)", "OOD n=2", "OOD n=4", "OOD n=6")
+    lines = [
+        "| method | seeds | " + " | ".join(f"{h} | paper" for h in heads) + " |",
+        "|---|---|" + "---|---|" * len(heads),
+    ]
+    for m in _methods(groups, rule):
+        recs = groups[(rule, m)]
+        cells = []
+        for i, key in enumerate(cols):
+            cells.append(_fmt(summarize(_values(recs, how, key)), which == "accuracy"))
+            cells.append(_paper(paper, rule, m, i))
+        lines.append(f"| {m} | {_seeds(recs)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def magnetic_table(groups, how: str) -> list[str]:
+    """Table 1's Magnetic columns: training return and the test task's return."""
+    lines = ["| method | seeds | Train | paper | Test | paper |", "|---|---|---|---|---|---|"]
+    for m in _methods(groups, "magnetic"):
+        recs = groups[("magnetic", m)]
+        paper = PAPER_MAGNETIC.get(m)
+        cells = []
+        for i, key in enumerate(("train", "test/return")):
+            cells.append(_fmt(summarize(_values(recs, how, key)), False))
+            cells.append("—" if paper is None else f"{paper[i]:.2f}")
+        lines.append(f"| {m} | {_seeds(recs)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def difference_table(groups, rule: str, how: str) -> list[str]:
+    """FCDL minus each other method: test reward and OOD accuracy per level, Welch 95 % CI."""
+    if (rule, "fcdl") not in groups:
+        return []
+    ours = groups[(rule, "fcdl")]
+    keys = [("reward", f"{t}/return", False) for _, t in LEVELS]
+    keys += [("OOD acc.", f"ood/{t}/accuracy", True) for _, t in LEVELS]
+    heads = [f"{name} {lvl}" for (name, _, _), (lvl, _) in zip(keys, LEVELS * 2)]
+    lines = [
+        "| FCDL − method | " + " | ".join(heads) + " |",
+        "|---|" + "---|" * len(keys),
+    ]
+    for m in _methods(groups, rule):
+        if m == "fcdl":
+            continue
+        cells = []
+        for _, key, pct in keys:
+            d = welch_difference(_values(ours, how, key), _values(groups[(rule, m)], how, key))
+            if d is None:
+                cells.append("—")
+                continue
+            k = 100.0 if pct else 1.0
+            sig = "**" if d[1] > 0 or d[2] < 0 else ""
+            cells.append(f"{sig}{k * d[0]:+.2f} [{k * d[1]:+.2f}, {k * d[2]:+.2f}]{sig}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def provenance_lines(groups) -> list[str]:
+    """Commits, machines, thread counts, loads and wall times of the runs in the tables."""
+    commits: dict[str, list[str]] = {}
+    machines, walls, loads = set(), [], []
+    for (rule, m), recs in sorted(groups.items()):
+        for r in recs:
+            for seg in r["provenance"]:
+                tag = (seg.get("commit") or "unknown")[:10] + (
+                    " (dirty)" if seg.get("dirty") else ""
+                )
+                commits.setdefault(tag, []).append(f"{rule}/{m}/s{r['seed']}")
+                mc = seg.get("machine") or {}
+                machines.add(f"{mc.get('cpu')}, {mc.get('cores')} cores, "
+                             f"{mc.get('torch_threads')} torch thread(s)")  # fmt: skip
+                if mc.get("load_avg"):
+                    loads.append(mc["load_avg"][0])
+            walls.append(r["wall_s"] / 60)
+    out = [f"- commit `{tag}`: {len(runs)} run segment(s)" for tag, runs in commits.items()]
+    out.append("- machine: " + "; ".join(sorted(machines)))
+    if walls:
+        out.append(
+            f"- wall time per run: {min(walls):.0f}–{max(walls):.0f} min (median "
+            f"{float(np.median(walls)):.0f})"
+            + (
+                f"; 1-min load average at segment starts {min(loads):.1f}–{max(loads):.1f}"
+                if loads
+                else ""
+            )  # fmt: skip
+        )
+    return out
+
+
+def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
+    """The whole generated study section of docs/results.md."""
+    groups = group(records, budget)
+    magnetic = group(records, budget, "magnetic")
+    lines = [
+        f"Budget: {budget:,} loop steps per run"
+        + (" (the release's schedule)" if budget == FULL_BUDGET else "")
+        + ". Cells: mean ± sample "
+        "std (ddof = 1) [95 % t confidence interval of the mean] over the seeds listed; one "
+        "seed: its value. Paper: ICLR-2024 text, 8 seeds. Built by "
+        "`python scripts/reproduce.py --tables-only --records results --out docs/results.md` "
+        "from the records under `results/`.",
+        "",
+        *provenance_lines({**groups, **magnetic}),
+        "",
+    ]
+    if not groups and not magnetic:
+        lines.append("No finished run at this budget yet.")
+        return "\n".join(lines) + "\n"
+    for how, title in SUMMARIES.items():
+        for rule in sorted({r for r, _ in groups}):
+            lines += [f"#### Table 1 — downstream reward, {rule}, {title}", ""]
+            lines += results_table(groups, rule, how, "reward") + [""]
+            lines += [f"#### Table 2 — prediction accuracy (%), {rule}, {title}", ""]
+            lines += results_table(groups, rule, how, "accuracy") + [""]
+            diff = difference_table(groups, rule, how)
+            if diff:
+                lines += [
+                    f"#### FCDL against each method, {rule}, {title}: difference of means "
+                    "[95 % Welch CI]; bold: the interval excludes 0",
+                    "",
+                    *diff,
+                    "",
+                ]
+        if magnetic:
+            lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------- curves
+def plot_learning_curves(records: Sequence[Mapping[str, Any]], budget: int, path: Path) -> Path:
+    """Test n = 2 reward and OOD n = 2 accuracy against loop step, mean and 95 % CI band per
+    method, one row per rule."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group(records, budget)
+    rules = sorted({r for r, _ in groups}) or ["full_fork"]
+    fig, axes = plt.subplots(len(rules), 2, figsize=(11, 3.6 * len(rules)), squeeze=False)
+    for i, rule in enumerate(rules):
+        for m in _methods(groups, rule):
+            for j, key in enumerate(("test1/return", "ood/test1/accuracy")):
+                series: dict[int, list[float]] = {}
+                for r in groups[(rule, m)]:
+                    for e in r["evals"]:
+                        v = _flat(e).get(key)
+                        if v is not None:
+                            series.setdefault(e["step"], []).append(v)
+                xs = sorted(series)
+                st = [summarize(series[x]) for x in xs]
+                k = 100.0 if j else 1.0
+                mean = [k * s.mean for s in st]
+                (line,) = axes[i, j].plot(
+                    xs, mean, marker=".", label=f"{m} ({len(groups[(rule, m)])})"
+                )
+                lo = [k * (s.lo if s.n > 1 else s.mean) for s in st]
+                hi = [k * (s.hi if s.n > 1 else s.mean) for s in st]
+                axes[i, j].fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15)
+        axes[i, 0].set_title(f"{rule}: test n=2 reward")
+        axes[i, 1].set_title(f"{rule}: OOD n=2 accuracy (%)")
+        for ax in axes[i]:
+            ax.set_xlabel("loop step")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+BEGIN, END = "<!-- study-tables:begin -->", "<!-- study-tables:end -->"
+
+
+def replace_section(doc: str, section: str) -> str:
+    """``doc`` with the text between the study markers replaced by ``section``."""
+    if BEGIN not in doc or END not in doc:
+        raise ValueError(f"the document lacks the markers {BEGIN} ... {END}")
+    head, rest = doc.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{section}{END}{tail}"
+
+
+def current_section(doc: str) -> str:
+    """The text between the study markers of ``doc``."""
+    return doc.split(BEGIN, 1)[1].split(END, 1)[0].lstrip("\n")

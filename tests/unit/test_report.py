@@ -1,0 +1,85 @@
+"""Study tables: the statistics, the per-run summaries, and docs/results.md kept equal to what
+the committed records give."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fcdl_planner import report
+from fcdl_planner.records import load_records
+from scipy import stats as sps
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_summary_uses_sample_std_and_t_interval() -> None:
+    s = report.summarize([1.0, 2.0, 3.0, None])
+    assert s.n == 3 and s.mean == pytest.approx(2.0) and s.std == pytest.approx(1.0)
+    half = sps.t.ppf(0.975, 2) / math.sqrt(3)  # 4.303 / sqrt(3)
+    assert (s.lo, s.hi) == pytest.approx((2 - half, 2 + half))
+    one = report.summarize([5.0])
+    assert one.n == 1 and one.mean == 5.0 and math.isnan(one.std)
+    assert report.summarize([]) is None
+
+
+def test_welch_interval_matches_scipy() -> None:
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(3.0, 1.0, 5), rng.normal(1.0, 2.0, 7)
+    d, lo, hi = report.welch_difference(a, b)
+    ci = sps.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert d == pytest.approx(a.mean() - b.mean())
+    assert (lo, hi) == pytest.approx((ci.low, ci.high))
+    assert report.welch_difference([1.0], [2.0, 3.0]) is None
+
+
+def _record(seed: int, returns: list[float], ood: list[float]) -> dict:
+    evals = []
+    for i, (r, o) in enumerate(zip(returns, ood)):
+        evals.append(
+            {
+                "step": 1000 * (i + 1),
+                "downstream": {t: {"return": r, "success": 0.0} for t in ("test1", "test2")},
+                "model": {"id": {"accuracy": 0.9}, "ood": {"test1": {"accuracy": o}}},
+            }
+        )
+    steps = list(range(25, 25 * 200 + 1, 25))
+    return {
+        "env": "chemical", "rule": "full_fork", "method": "fcdl", "seed": seed,
+        "total_steps": 3000, "finished_step": 3000, "wall_s": 60.0, "provenance": [],
+        "evals": evals,
+        "episodes": {"step": steps, "return_mean": [float(s) for s in steps]},
+    }  # fmt: skip
+
+
+def test_run_summary_last_and_mean_of_last_three() -> None:
+    rec = _record(1, [1.0, 2.0, 3.0, 5.0], [0.1, 0.2, 0.3, 0.6])
+    last = report.run_summary(rec, "last")
+    assert last["test1/return"] == 5.0 and last["ood/test1/accuracy"] == 0.6
+    assert last["ood/test3/accuracy"] is None
+    # Train (n = 0): the 40 training episodes up to the evaluation (steps 3,025 .. 4,000)
+    assert last["train"] == pytest.approx(np.mean(range(3025, 4001, 25)))
+    mean3 = report.run_summary(rec, "last3")
+    assert mean3["test1/return"] == pytest.approx(10 / 3)
+    assert mean3["ood/test1/accuracy"] == pytest.approx(1.1 / 3)
+
+
+def test_tables_group_seeds_and_skip_unfinished() -> None:
+    recs = [_record(s, [1.0, float(s)], [0.1, 0.1 * s]) for s in (1, 2, 3)]
+    recs.append({**_record(4, [9.0], [0.9]), "finished_step": 1000})  # unfinished: left out
+    md = report.study_markdown(recs, 3000)
+    row = next(x for x in md.splitlines() if x.startswith("| fcdl | 1,2,3 |"))
+    assert "2.00 ± 1.00" in row  # n=2 reward of seeds 1, 2, 3 at the last evaluation
+    assert "15.27" in row  # the paper's cell beside it
+    assert "| fcdl | 1,2,3,4 |" not in md
+
+
+def test_docs_results_tables_equal_the_committed_records() -> None:
+    doc = (ROOT / "docs" / "results.md").read_text()
+    built = report.study_markdown(load_records(ROOT / "results"), report.FULL_BUDGET)
+    assert report.current_section(doc) == built, (
+        "docs/results.md is stale: run `python scripts/reproduce.py --tables-only "
+        "--out docs/results.md`"
+    )

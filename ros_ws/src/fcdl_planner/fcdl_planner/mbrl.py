@@ -395,130 +395,214 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
 
 
 # ---------------------------------------------------------------------------------- loop
-def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool = False):
-    """Run (or resume) the MBRL loop of ``cfg`` in ``run_dir``; returns the final summary."""
-    from fcdl_model import build_model
-    from fcdl_model.replay import EpisodeReplayBuffer
-    from fcdl_model.runtime import keep_freed_memory, thread_layout
-    from tqdm import tqdm
+class MBRLLoop:
+    """The MBRL loop of one run, its phases found by name: :meth:`act` (warm-up random
+    actions, then CEM), :meth:`update` (one loop step's gradient updates), :meth:`evaluate`
+    (downstream tests + ID/OOD metrics + plots), :meth:`checkpoint`, :meth:`run_episode` and
+    :meth:`run`. Construction builds (or, with ``resume``, restores) everything a run holds."""
 
-    from fcdl_planner.records import end_segment, start_segment
+    def __init__(
+        self, cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool = False
+    ) -> None:
+        from fcdl_model import build_model
+        from fcdl_model.runtime import keep_freed_memory, thread_layout
 
-    keep_freed_memory()
-    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
-    ckpt = _latest_checkpoint(run_dir) if resume else None
-    if resume and (run_dir / "config.yaml").exists():
-        saved = load_config(run_dir / "config.yaml")
-        budget = cfg["train"]["total_steps"]
-        cfg = saved
-        cfg["train"]["total_steps"] = max(budget, saved["train"]["total_steps"])
-    elif not resume and (run_dir / "config.yaml").exists():
-        raise FileExistsError(f"{run_dir} already holds a run; pass --resume or another dir")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    dump_config(cfg, run_dir / "config.yaml")
-    if cfg["torch_threads"]:
-        torch.set_num_threads(int(cfg["torch_threads"]))
-    print(thread_layout(cfg["torch_threads"]), file=sys.stderr, flush=True)
-    seed = int(cfg["seed"])
-    device = torch.device(cfg["device"])
-    E = int(cfg["env"]["num_envs"])
-    tr_cfg = cfg["train"]
-    total, init = int(tr_cfg["total_steps"]), int(tr_cfg["init_steps"])
-    stride = int(cfg["env"]["seed_stride"])
+        keep_freed_memory()
+        run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
+        ckpt = _latest_checkpoint(run_dir) if resume else None
+        if resume and (run_dir / "config.yaml").exists():
+            saved = load_config(run_dir / "config.yaml")
+            budget = cfg["train"]["total_steps"]
+            cfg = saved
+            cfg["train"]["total_steps"] = max(budget, saved["train"]["total_steps"])
+        elif not resume and (run_dir / "config.yaml").exists():
+            raise FileExistsError(f"{run_dir} already holds a run; pass --resume or another dir")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        dump_config(cfg, run_dir / "config.yaml")
+        if cfg["torch_threads"]:
+            torch.set_num_threads(int(cfg["torch_threads"]))
+        print(thread_layout(cfg["torch_threads"]), file=sys.stderr, flush=True)
+        self.cfg, self.run_dir = cfg, run_dir
+        self.seed = seed = int(cfg["seed"])
+        self.device = device = torch.device(cfg["device"])
+        self.E = int(cfg["env"]["num_envs"])
+        self.tr_cfg = cfg["train"]
+        self.total, self.init = int(self.tr_cfg["total_steps"]), int(self.tr_cfg["init_steps"])
+        self.stride = int(cfg["env"]["seed_stride"])
 
-    torch.manual_seed(seed)  # models draw their training noise from torch's default stream
-    glue = make_task(cfg)
-    spec = glue.spec
-    env = glue.make_env("train", E, noisy=False)
-    T = glue.episode_length(env)
-    model = build_model(cfg["model"]["name"], spec, cfg["model"]["config"], str(device), seed)
-    files = RunFiles(run_dir, glue.name)
-    rollout = model_rollout(model)
-    planner = CEMPlanner(
-        spec,
-        rollout,
-        glue.reward("train"),
-        CEMConfig.from_dict(cfg["cem"]),
-        seed=seed + 1,
-        device=device,
-    )
-    act_rng = np.random.default_rng([seed, 2])
-    step = 0
-    episode = 0
-    updates = 0
-    clock = PhaseClock()
-    wall0 = 0.0
-    last_model_eval: dict[str, Any] | None = None
-    recent: list[float] = []
-    params = model.trainable_parameters()
-    opt = model.make_optimizer()  # model.config.lr; None without trainable parameters
-    if ckpt is not None:
-        st = torch.load(ckpt / "loop_state.pt", map_location="cpu", weights_only=True)
-        model.load_state_dict(st["model"])
-        buffer = EpisodeReplayBuffer.load(ckpt / "replay.npz", device=device)
-        js = json.loads((ckpt / "loop_state.json").read_text())
-        if opt is not None and st.get("optimizer") is not None:
-            opt.load_state_dict(st["optimizer"])
-        torch.set_rng_state(st["torch_rng"])
-        planner.load_state_dict({"gen": st["planner_gen"], "prev": None})
-        act_rng.bit_generator.state = js["act_rng"]
-        step, episode, updates = js["step"], js["episode"], js["updates"]
-        clock, wall0 = PhaseClock(js["timing"]), js["wall_s"]
-        last_model_eval = js.get("last_model_eval")
-        recent = list(js.get("recent", []))
-        files.truncate(step)
-    else:
-        buffer = EpisodeReplayBuffer(
-            spec,
+        torch.manual_seed(seed)  # models draw their training noise from torch's default stream
+        self.glue = glue = make_task(cfg)
+        self.spec = glue.spec
+        self.env = glue.make_env("train", self.E, noisy=False)
+        self.T = glue.episode_length(self.env)
+        self.model = build_model(
+            cfg["model"]["name"], self.spec, cfg["model"]["config"], str(device), seed
+        )
+        self.files = RunFiles(run_dir, glue.name)
+        self.planner = CEMPlanner(
+            self.spec,
+            model_rollout(self.model),
+            glue.reward("train"),
+            CEMConfig.from_dict(cfg["cem"]),
+            seed=seed + 1,
+            device=device,
+        )
+        self.act_rng = np.random.default_rng([seed, 2])
+        self.step = self.episode = self.updates = 0
+        self.clock = PhaseClock()
+        self.wall0 = 0.0
+        self.last_model_eval: dict[str, Any] | None = None
+        self.recent: list[float] = []
+        self.params = self.model.trainable_parameters()
+        self.opt = self.model.make_optimizer()  # model.config.lr; None without parameters
+        if ckpt is not None:
+            self._restore(ckpt)
+        else:
+            self.buffer = self._new_buffer()
+            self.files.start()
+
+    # ------------------------------------------------------------------ state
+    def _new_buffer(self) -> Any:
+        from fcdl_model.replay import EpisodeReplayBuffer
+
+        cfg = self.cfg
+        return EpisodeReplayBuffer(
+            self.spec,
             capacity=cfg["replay"]["capacity"],
             train_fraction=cfg["env"]["train_flag_prob"],
             max_sample_time=cfg["replay"]["max_sample_time"],
-            seed=seed + 3,
-            device=device,
+            seed=self.seed + 3,
+            device=self.device,
         )
-        files.start()
 
-    def checkpoint() -> None:
-        m = clock.mark()
+    def _restore(self, ckpt: Path) -> None:
+        from fcdl_model.replay import EpisodeReplayBuffer
+
+        st = torch.load(ckpt / "loop_state.pt", map_location="cpu", weights_only=True)
+        self.model.load_state_dict(st["model"])
+        self.buffer = EpisodeReplayBuffer.load(ckpt / "replay.npz", device=self.device)
+        js = json.loads((ckpt / "loop_state.json").read_text())
+        if self.opt is not None and st.get("optimizer") is not None:
+            self.opt.load_state_dict(st["optimizer"])
+        torch.set_rng_state(st["torch_rng"])
+        self.planner.load_state_dict({"gen": st["planner_gen"], "prev": None})
+        self.act_rng.bit_generator.state = js["act_rng"]
+        self.step, self.episode, self.updates = js["step"], js["episode"], js["updates"]
+        self.clock, self.wall0 = PhaseClock(js["timing"]), js["wall_s"]
+        self.last_model_eval = js.get("last_model_eval")
+        self.recent = list(js.get("recent", []))
+        self.files.truncate(self.step)
+
+    def _wall(self) -> float:
+        return self.wall0 + time.time() - self.t_start
+
+    # ------------------------------------------------------------------ phases
+    def act(self, s: torch.Tensor, g: torch.Tensor) -> tuple[Any, np.ndarray, bool]:
+        """``(env actions, flat actions, explored)`` for the current states: uniform random
+        during the warm-up, CEM with epsilon-exploration after it."""
+        if self.step < self.init:
+            env_a, flat_a = self.glue.random_actions(self.act_rng, self.E)
+            return env_a, flat_a, False
+        self.model.eval()
+        res = self.planner.plan(s.to(self.device), g.to(self.device), deterministic=False)
+        env_a, flat_a = self.glue.planned_actions(res)
+        return env_a, flat_a, bool(res.explored)
+
+    def update(self) -> list[dict[str, float]]:
+        """The gradient updates of one loop step (``train.updates_per_step`` batches of
+        sequences from the train split); the logs of each."""
+        model, cfg, buffer = self.model, self.cfg, self.buffer
+        if self.updates == 0 and getattr(model, "normalizing", False):
+            # scale the continuous variables from the warm-up data (once; restored with the
+            # weights on --resume)
+            rng = np.random.default_rng([self.seed, 5])
+            fit = buffer.sample_transitions(20_000, False, "train", rng)
+            model.fit_normalization(fit.state, fit.action, fit.next_state)
+        model.train()
+        logs_out = []
+        for _ in range(self.tr_cfg["updates_per_step"]):
+            batch = buffer.sample_sequences(
+                cfg["model"]["batch_size"], cfg["model"]["n_step"], "train"
+            )
+            loss, logs = model.loss(batch)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gn = torch.nn.utils.clip_grad_norm_(self.params, model.config.grad_clip_norm)
+            self.opt.step()
+            self.updates += 1
+            if model.held_out_every and self.updates % model.held_out_every == 0:
+                model.observe_held_out(  # CDL's CMI update on held-out sequences
+                    buffer.sample_sequences(
+                        self.tr_cfg["eval_batch_size"], cfg["model"]["n_step"], "eval"
+                    )
+                )
+            logs_out.append({**logs, "loss": float(loss.detach()), "grad_norm": float(gn)})
+        return logs_out
+
+    def evaluate(self) -> dict[str, dict[str, float]]:
+        """Downstream tests, ID/OOD model metrics (after the warm-up), the ``eval`` record and
+        the plots; returns the downstream results."""
+        m = self.clock.mark()
+        model, step = self.model, self.step
+        model.eval()
+        down = evaluate_downstream(self.glue, model_rollout(model), self.cfg, self.device)
+        meval = (
+            self.glue.evaluate_model(model, self.buffer, self.cfg, step)
+            if step > self.init
+            else None
+        )
+        if meval is not None:
+            self.last_model_eval = meval
+        recent = self.recent
+        self.files.record(
+            {
+                "kind": "eval",
+                "env": self.glue.name,
+                "step": step,
+                "n_samples": step * self.E,
+                "updates": self.updates,
+                "wall_s": self._wall(),
+                "downstream": down,
+                "model": meval,
+                "train_return_recent": float(np.mean(recent[-40:])) if recent else None,
+            }
+        )
+        write_plots(self.run_dir, self.files, self.spec, self.last_model_eval, model)
+        model.train()
+        self.clock.add("eval", m)
+        return down
+
+    def checkpoint(self) -> None:
+        """A complete, atomically switched checkpoint (resume continues exactly from it)."""
+        m = self.clock.mark()
         tensors = {
-            "model": model.state_dict(),
-            "optimizer": opt.state_dict() if opt is not None else None,
+            "model": self.model.state_dict(),
+            "optimizer": self.opt.state_dict() if self.opt is not None else None,
             "torch_rng": torch.get_rng_state(),
-            "planner_gen": planner.gen.get_state(),
+            "planner_gen": self.planner.gen.get_state(),
         }
         js = {
-            "step": step,
-            "episode": episode,
-            "updates": updates,
-            "act_rng": act_rng.bit_generator.state,
-            "timing": clock.state(),
-            "wall_s": wall0 + time.time() - t_start,
-            "last_model_eval": last_model_eval,
-            "recent": recent[-40:],
+            "step": self.step,
+            "episode": self.episode,
+            "updates": self.updates,
+            "act_rng": self.act_rng.bit_generator.state,
+            "timing": self.clock.state(),
+            "wall_s": self._wall(),
+            "last_model_eval": self.last_model_eval,
+            "recent": self.recent[-40:],
         }
-        _save_checkpoint(run_dir, {"tensors": tensors, "json": js}, model, buffer)
-        clock.add("checkpoint", m)
+        _save_checkpoint(self.run_dir, {"tensors": tensors, "json": js}, self.model, self.buffer)
+        self.clock.add("checkpoint", m)
 
-    start_segment(run_dir, step)
-    t_start = time.time()
-    setting = cfg["env"]["rule"] if glue.name == "chemical" else glue.name
-    bar = tqdm(
-        total=total,
-        initial=step,
-        disable=not tr_cfg["progress"],
-        desc=f"{cfg['model']['name']}/{setting}/s{seed}",
-        unit="step",
-        dynamic_ncols=True,
-        file=sys.stderr,
-    )
-    Ds, Da = spec.state_width, spec.action_width
-    N, NM = spec.num_state, spec.num_state + spec.num_action
-    last_ckpt = step
-    model.train()
-    while step < total:
-        # ---- episode start (episodes of all envs start and end together)
+    def run_episode(self, bar: Any) -> None:
+        """One episode of every training env (they start and end together): act, step, store
+        the episode, update, and evaluate / checkpoint when due."""
+        glue, clock, E, T = self.glue, self.clock, self.E, self.T
+        spec = self.spec
+        Ds, Da = spec.state_width, spec.action_width
+        N, NM = spec.num_state, spec.num_state + spec.num_action
         m = clock.mark()
-        obs, info = env.reset(seed=_env_seeds(seed, E, stride, episode))
+        obs, info = self.env.reset(seed=_env_seeds(self.seed, E, self.stride, self.episode))
         clock.add("env", m)
         ep_states = np.zeros((E, T + 1, Ds), np.float32)
         ep_actions = np.zeros((E, T, Da), np.float32)
@@ -530,18 +614,13 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
         ret = np.zeros(E)
         explored = 0
         losses: list[dict[str, float]] = []
-        planner.reset()
+        self.planner.reset()
         for t in range(T):
             m = clock.mark()
-            if step < init:
-                env_a, flat_a = glue.random_actions(act_rng, E)
-            else:
-                model.eval()
-                res = planner.plan(s.to(device), g.to(device), deterministic=False)
-                env_a, flat_a = glue.planned_actions(res)
-                explored += int(res.explored)
+            env_a, flat_a, expl = self.act(s, g)
+            explored += int(expl)
             m = clock.add("plan", m)
-            obs, r, term, trunc, info = env.step(env_a)
+            obs, r, term, trunc, info = self.env.step(env_a)
             s, g = _obs(obs)
             ep_states[:, t + 1] = glue.clean_states(obs, info)
             ep_actions[:, t] = flat_a
@@ -550,118 +629,115 @@ def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool =
             ret += np.asarray(r, float)
             m = clock.add("env", m)
             if t == T - 1:
-                buffer.add_episodes(ep_states, ep_actions, ep_graphs, ep_ctx)
-                if model.wants_data:
-                    model.observe_data(buffer)  # GRADER's graph discovery
+                self.buffer.add_episodes(ep_states, ep_actions, ep_graphs, ep_ctx)
+                if self.model.wants_data:
+                    self.model.observe_data(self.buffer)  # GRADER's graph discovery
                 final_success = float(np.mean(np.asarray(info["success"], bool)))
-            if step >= init and opt is not None:
-                if updates == 0 and getattr(model, "normalizing", False):
-                    # scale the continuous variables from the warm-up data (once; restored
-                    # with the weights on --resume)
-                    rng = np.random.default_rng([seed, 5])
-                    fit = buffer.sample_transitions(20_000, False, "train", rng)
-                    model.fit_normalization(fit.state, fit.action, fit.next_state)
-                model.train()
-                for _ in range(tr_cfg["updates_per_step"]):
-                    batch = buffer.sample_sequences(
-                        cfg["model"]["batch_size"], cfg["model"]["n_step"], "train"
-                    )
-                    loss, logs = model.loss(batch)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    gn = torch.nn.utils.clip_grad_norm_(params, model.config.grad_clip_norm)
-                    opt.step()
-                    updates += 1
-                    if model.held_out_every and updates % model.held_out_every == 0:
-                        model.observe_held_out(  # CDL's CMI update on held-out sequences
-                            buffer.sample_sequences(
-                                tr_cfg["eval_batch_size"], cfg["model"]["n_step"], "eval"
-                            )
-                        )
-                    losses.append({**logs, "loss": float(loss.detach()), "grad_norm": float(gn)})
+            if self.step >= self.init and self.opt is not None:
+                losses.extend(self.update())
             clock.add("update", m)
-            step += 1
+            self.step += 1
             bar.update(1)
-            if t == T - 1:  # ---- episode end
-                episode += 1
-                recent.append(float(ret.mean()))
-                mean_logs = {
-                    k: float(np.mean([x[k] for x in losses if k in x]))
-                    for k in (losses[0] if losses else {})
-                }
-                files.record(
-                    {
-                        "kind": "episode",
-                        "step": step,
-                        "episode": episode,
-                        "n_samples": step * E,
-                        "return_mean": float(ret.mean()),
-                        "success": final_success,
-                        "explored_frac": explored / T,
-                        "pred_loss": mean_logs.get("pred_loss", mean_logs.get("loss")),
-                        "grad_norm": mean_logs.get("grad_norm"),
-                        "logs": mean_logs,
-                        "wall_s": wall0 + time.time() - t_start,
-                    }
-                )
-            if step % tr_cfg["test_freq"] == 0 or step == total:
-                m = clock.mark()
-                model.eval()
-                down = evaluate_downstream(glue, model_rollout(model), cfg, device)
-                meval = glue.evaluate_model(model, buffer, cfg, step) if step > init else None
-                if meval is not None:
-                    last_model_eval = meval
-                rec = {
-                    "kind": "eval",
-                    "env": glue.name,
-                    "step": step,
-                    "n_samples": step * E,
-                    "updates": updates,
-                    "wall_s": wall0 + time.time() - t_start,
-                    "downstream": down,
-                    "model": meval,
-                    "train_return_recent": float(np.mean(recent[-40:])) if recent else None,
-                }
-                files.record(rec)
-                write_plots(run_dir, files, spec, last_model_eval, model)
-                model.train()
-                clock.add("eval", m)
+            if t == T - 1:
+                self.episode += 1
+                self._record_episode(ret, final_success, explored, losses)
+            if self.step % self.tr_cfg["test_freq"] == 0 or self.step == self.total:
+                down = self.evaluate()
                 bar.set_postfix(
                     {f"R{k[-1]}": round(v["return"], 2) for k, v in down.items()}, refresh=False
                 )
-            if t == T - 1 and (step - last_ckpt >= tr_cfg["checkpoint_freq"] or step >= total):
-                checkpoint()
-                last_ckpt = step
-            if step >= total:
+            if t == T - 1 and (
+                self.step - self.last_ckpt >= self.tr_cfg["checkpoint_freq"]
+                or self.step >= self.total
+            ):
+                self.checkpoint()
+                self.last_ckpt = self.step
+            if self.step >= self.total:
                 break
-    bar.close()
-    glue.close()
-    end_segment(run_dir, step)
-    wall = wall0 + time.time() - t_start
-    timing = clock.wall
-    per_step = {k: v / max(step, 1) for k, v in timing.items()}
-    summary = {
-        "kind": "done",
-        "step": step,
-        "updates": updates,
-        "episodes": episode,
-        "wall_s": wall,
-        "timing_total_s": timing,
-        "timing_per_step_s": per_step,
-        "cpu_total_s": clock.cpu,
-        "final_eval": files.read("eval")[-1] if files.read("eval") else None,
-        "config": cfg,
-    }
-    files.record(
-        {
-            "kind": "timing",
-            "step": step,
-            **{f"{k}_s": v for k, v in clock.wall.items()},
-            **{f"{k}_cpu_s": v for k, v in clock.cpu.items()},
+
+    def _record_episode(
+        self, ret: np.ndarray, success: float, explored: int, losses: list[dict[str, float]]
+    ) -> None:
+        self.recent.append(float(ret.mean()))
+        mean_logs = {
+            k: float(np.mean([x[k] for x in losses if k in x]))
+            for k in (losses[0] if losses else {})
         }
-    )
-    (run_dir / "done.json").write_text(json.dumps(_jsonable(summary), indent=1))
-    return summary
+        self.files.record(
+            {
+                "kind": "episode",
+                "step": self.step,
+                "episode": self.episode,
+                "n_samples": self.step * self.E,
+                "return_mean": float(ret.mean()),
+                "success": success,
+                "explored_frac": explored / self.T,
+                "pred_loss": mean_logs.get("pred_loss", mean_logs.get("loss")),
+                "grad_norm": mean_logs.get("grad_norm"),
+                "logs": mean_logs,
+                "wall_s": self._wall(),
+            }
+        )
+
+    def run(self) -> dict[str, Any]:
+        """Episodes until the budget is spent; writes ``done.json`` and returns the summary."""
+        from tqdm import tqdm
+
+        from fcdl_planner.records import end_segment, start_segment
+
+        cfg, glue = self.cfg, self.glue
+        start_segment(self.run_dir, self.step)
+        self.t_start = time.time()
+        setting = cfg["env"]["rule"] if glue.name == "chemical" else glue.name
+        bar = tqdm(
+            total=self.total,
+            initial=self.step,
+            disable=not self.tr_cfg["progress"],
+            desc=f"{cfg['model']['name']}/{setting}/s{self.seed}",
+            unit="step",
+            dynamic_ncols=True,
+            file=sys.stderr,
+        )
+        self.last_ckpt = self.step
+        self.model.train()
+        while self.step < self.total:
+            self.run_episode(bar)
+        bar.close()
+        glue.close()
+        end_segment(self.run_dir, self.step)
+        return self._finish()
+
+    def _finish(self) -> dict[str, Any]:
+        clock, step = self.clock, self.step
+        timing = clock.wall
+        evals = self.files.read("eval")
+        summary = {
+            "kind": "done",
+            "step": step,
+            "updates": self.updates,
+            "episodes": self.episode,
+            "wall_s": self._wall(),
+            "timing_total_s": timing,
+            "timing_per_step_s": {k: v / max(step, 1) for k, v in timing.items()},
+            "cpu_total_s": clock.cpu,
+            "final_eval": evals[-1] if evals else None,
+            "config": self.cfg,
+        }
+        self.files.record(
+            {
+                "kind": "timing",
+                "step": step,
+                **{f"{k}_s": v for k, v in clock.wall.items()},
+                **{f"{k}_cpu_s": v for k, v in clock.cpu.items()},
+            }
+        )
+        (self.run_dir / "done.json").write_text(json.dumps(_jsonable(summary), indent=1))
+        return summary
+
+
+def train(cfg: dict[str, Any], run_dir: str | Path | None = None, resume: bool = False):
+    """Run (or resume) the MBRL loop of ``cfg`` in ``run_dir``; returns the final summary."""
+    return MBRLLoop(cfg, run_dir, resume).run()
 
 
 # ---------------------------------------------------------------------------------- CLI

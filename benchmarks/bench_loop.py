@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
 for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
     path = str(ROOT / "ros_ws" / "src" / pkg)
     if path not in sys.path:
@@ -37,15 +38,18 @@ from fcdl_planner.cem import CEMConfig, CEMPlanner  # noqa: E402
 from fcdl_planner.config import load_config  # noqa: E402
 from fcdl_planner.mbrl import chemical_true_rollout, model_rollout, train  # noqa: E402
 from fcdl_planner.rewards import ChemicalReward  # noqa: E402
+from reference import reference, reference_units  # noqa: E402
 
+# the authors' release doing one update + one 10-env CEM call, measured on this machine kind
+# beside this project (issue 17 text, quiet machine)
 ANCHOR = {
-    "source": "authors' code on this machine (issue 5 text)",
-    "s_per_loop_step": 1.6,
-    "cem_s": 1.17,
-    "update_s": 0.35,
+    "source": "authors' release, this machine kind (issue 17 text)",
+    "s_per_loop_step": {"1": 3.21, "2": 1.99},  # by torch threads
+    "update_s": {"1": 0.64, "2": 0.42},
+    "cem_s": {"1": 2.58, "2": 1.57},
     "num_envs": 10,
 }
-TARGET_S_PER_STEP = 0.17
+TARGET_S_PER_STEP = 0.07  # issue 17, both cores
 FULL = {"init_steps": 1000, "train_steps": 15100, "evaluations": 16}
 
 
@@ -92,7 +96,9 @@ def bench_plan(model_name: str, device: str, repeats: int) -> dict[str, float]:
     return out
 
 
-def bench_loop(model_name: str, steps: int, num_envs: int, device: str) -> dict[str, float]:
+def bench_loop(
+    model_name: str, steps: int, num_envs: int, device: str, threads: int
+) -> dict[str, float]:
     """Run the loop: 25 warm-up steps + ``steps`` CEM/update steps, one evaluation."""
     total = 25 + steps
     overrides = [
@@ -104,6 +110,7 @@ def bench_loop(model_name: str, steps: int, num_envs: int, device: str) -> dict[
         f"train.checkpoint_freq={total}",
         "train.progress=false",
         f"device={device}",
+        f"torch_threads={threads}",
     ]
     cfg = load_config(None, overrides)
     with tempfile.TemporaryDirectory() as tmp:
@@ -129,7 +136,8 @@ def bench_loop(model_name: str, steps: int, num_envs: int, device: str) -> dict[
                 f"{kind}_loop_s_per_step": loop_s,
                 f"{kind}_eval_s_per_evaluation": tm["eval"],
                 f"{kind}_checkpoint_s": tm["checkpoint"],
-                f"{kind}_speedup_vs_anchor": ANCHOR["s_per_loop_step"] / loop_s,
+                f"{kind}_speedup_vs_anchor": ANCHOR["s_per_loop_step"][str(max(threads, 1))]
+                / loop_s,
                 f"{kind}_meets_target": loop_s <= TARGET_S_PER_STEP,
                 f"{kind}_projected_full_budget_h": proj / 3600,
             }
@@ -149,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    ref_before = reference()
     result: dict = {
+        "command": "python benchmarks/bench_loop.py " + " ".join(argv or sys.argv[1:]),
+        "reference_before": ref_before,
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor() or platform.machine(),
@@ -169,10 +180,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{name}] planner micro-benchmark ...", flush=True)
         plan = bench_plan(name, args.device, args.plan_repeats)
         print(f"[{name}] loop ({args.steps} steps, {args.num_envs} envs) ...", flush=True)
-        loop = bench_loop(name, args.steps, args.num_envs, args.device)
+        loop = bench_loop(name, args.steps, args.num_envs, args.device, torch.get_num_threads())
+        loop["ref_units_per_loop_step"] = reference_units(loop["wall_loop_s_per_step"], ref_before)
         result["models"][name] = {"loop": loop, "plan_call": plan}
         print(json.dumps({name: {"loop": loop, "plan_call": plan}}, indent=1), flush=True)
     result["machine"]["load_avg_at_end"] = os.getloadavg()
+    result["reference_after"] = reference()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")

@@ -28,6 +28,7 @@ train:
   eval_batch_size: 256   # ID accuracy batch (eval split, 3-step)
   ood_batch_size: 1024   # OOD accuracy batch (local-context transitions)
   checkpoint_freq: 1000  # resumable checkpoint every checkpoint_freq loop steps
+  plot_freq: 4000        # run-directory plots every plot_freq loop steps and at the end
   progress: true         # tqdm progress bar
 replay:
   capacity: 1000000

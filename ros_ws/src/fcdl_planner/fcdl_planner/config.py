@@ -66,6 +66,9 @@ DEFAULTS: dict[str, Any] = {
         "eval_batch_size": 256,
         "ood_batch_size": 1024,
         "checkpoint_freq": 1000,  # loop steps between resumable checkpoints
+        # run-directory plots at evaluations every plot_freq loop steps and at the last one
+        # (a third of an evaluation's time goes to matplotlib)
+        "plot_freq": 4000,
         "progress": True,  # tqdm progress bar
     },
     "replay": {
@@ -206,6 +209,7 @@ def validate(cfg: dict[str, Any]) -> dict[str, Any]:
     need(train["eval_batch_size"] >= 1, "train.eval_batch_size", "must be >= 1")
     need(train["ood_batch_size"] >= 1, "train.ood_batch_size", "must be >= 1")
     need(train["checkpoint_freq"] >= 1, "train.checkpoint_freq", "must be >= 1")
+    need(train["plot_freq"] >= 1, "train.plot_freq", "must be >= 1")
     need(cfg["replay"]["capacity"] >= 1, "replay.capacity", "must be >= 1")
     need(cfg["replay"]["max_sample_time"] >= 0, "replay.max_sample_time", "must be >= 0")
     need(cfg["torch_threads"] >= 0, "torch_threads", "must be >= 0")

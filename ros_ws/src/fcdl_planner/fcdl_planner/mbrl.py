@@ -567,7 +567,8 @@ class MBRLLoop:
                 "train_return_recent": float(np.mean(recent[-40:])) if recent else None,
             }
         )
-        write_plots(self.run_dir, self.files, self.spec, self.last_model_eval, model)
+        if step % self.tr_cfg["plot_freq"] == 0 or step >= self.total:
+            write_plots(self.run_dir, self.files, self.spec, self.last_model_eval, model)
         model.train()
         self.clock.add("eval", m)
         return down

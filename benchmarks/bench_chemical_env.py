@@ -23,11 +23,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "fcdl_sim"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import fcdl_sim  # noqa: E402, F401
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from fcdl_sim.chemical import ChemicalVecEnv, Mechanisms, step_colors  # noqa: E402
+from reference import reference  # noqa: E402
 
 NUM_ENVS = (1, 10, 100, 1000)
 CONFIGS = (("full_fork", "train"), ("full_chain", "test3"))
@@ -166,6 +168,7 @@ def main() -> None:
     args = parser.parse_args()
     mech = Mechanisms.from_seed(0)
     load_before = os.getloadavg()[0]
+    ref_before = reference()
     started = time.perf_counter()
     vec = []
     for rule, task in CONFIGS:
@@ -188,6 +191,8 @@ def main() -> None:
         "gym_make_single_env": single,
         "step_colors": sc,
         "wall_s": round(time.perf_counter() - started, 1),
+        "reference_before": ref_before,
+        "reference_after": reference(),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -25,8 +25,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "fcdl_sim"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from fcdl_sim.magnetic import RED, MagneticEnv, scene  # noqa: E402
+from reference import reference  # noqa: E402
 
 
 def _layout_opts(rng: np.random.Generator) -> dict:
@@ -107,6 +109,7 @@ def main() -> None:
     args = p.parse_args()
 
     load_before = os.getloadavg()[0]
+    ref_before = reference()
     t0 = time.perf_counter()
     rs = MagneticEnv(backend="robosuite")
     construct_rs = time.perf_counter() - t0
@@ -158,6 +161,8 @@ def main() -> None:
     import robosuite
 
     result = {
+        "reference_before": ref_before,
+        "reference_after": reference(),
         "speed": speed,
         "checks": checks,
         "config": {

@@ -84,4 +84,15 @@ if [ "$(cat "$BUILD_STAMP" 2>/dev/null)" != "$BUILD_HASH" ] || [ ! -f "$WS/insta
 else
   log "workspace up to date"
 fi
+# --- 5. the `ros2` verbs on the PyPI-wheel install (a ROS distribution brings the real CLI) -
+if [ -z "$SYSTEM_ROS" ]; then
+  cat > "$VENV/bin/ros2" <<EOF
+#!/usr/bin/env bash
+# Written by scripts/setup.sh: ros2 run | topic list/echo/hz/info | node list | bag info/play
+# on the PyPI-wheel install (ros_ws/src/fcdl_sim/fcdl_sim/tools/ros2cli.py).
+source "$ROOT/scripts/env.sh"
+exec python -m fcdl_sim.tools.ros2cli "\$@"
+EOF
+  chmod +x "$VENV/bin/ros2"
+fi
 log "done. Activate with: source scripts/env.sh"

@@ -189,13 +189,14 @@ def main(argv: list[str] | None = None) -> int:
     for name, path in files.items():
         print(f"[demo] {name}: {path}")
     rel = os.path.relpath(mcap, Path.cwd())
-    bin_ = os.path.relpath(INSTALL, Path.cwd())
-    print("\nNext steps (in a shell: source scripts/env.sh):")
-    print(f"  replay the run:   {bin_}/fcdl_sim/lib/fcdl_sim/play {rel}")
-    print(f"  echo the LCG:     {bin_}/fcdl_sim/lib/fcdl_sim/echo /lcg --once   (while it plays)")
-    print(f"  plot the run:     {bin_}/fcdl_model/lib/fcdl_model/plot_run {rel}")
+    print("\nLook at the run (in a shell: source scripts/env.sh):")
+    print(f"  what was recorded:  ros2 bag info {rel}")
+    print(f"  replay it:          ros2 bag play {rel}")
+    print("  the LCG, live:      ros2 topic echo /lcg --once   (while it plays)")
+    print("  the state's rate:   ros2 topic hz /state          (while it plays)")
+    print(f"  plot the run:       ros2 run fcdl_model plot_run {rel}")
     print(
-        "  run it again:     python -m fcdl_sim.tools.launch_graph --episodes 3 "
+        "  run it again:       python -m fcdl_sim.tools.launch_graph --episodes 3 "
         f"--checkpoint {os.path.relpath(ckpt, Path.cwd())} --record runs/demo/again.mcap"
     )
     return 0

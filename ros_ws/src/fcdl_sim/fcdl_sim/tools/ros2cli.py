@@ -18,11 +18,12 @@ Any other verb prints that it is not available on this install and what to use i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -61,15 +62,24 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------- graph
-def _node(name: str):  # noqa: ANN202
+@contextlib.contextmanager
+def _graph_node(name: str, until=None) -> Iterator:  # noqa: ANN001
+    """A node of this CLI process, shut down on exit; with ``until``, the graph discovered
+    first (:func:`_settle`)."""
     import rclpy
 
     rclpy.init(args=[name])
     node = rclpy.create_node(f"{name}_{os.getpid()}", start_parameter_services=False)
-    return rclpy, node
+    try:
+        if until is not None:
+            _settle(node, until)
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
 
 
-def _settle(rclpy, node, until=None, seconds: float = DISCOVERY_S) -> None:  # noqa: ANN001
+def _settle(node, until, seconds: float = DISCOVERY_S) -> None:  # noqa: ANN001
     """Spin while discovery runs: ``seconds`` at least, and then until ``until(node)`` holds
     (at most ``DISCOVERY_MAX_S`` in all); the graph is seen through DDS discovery, so a
     one-shot query right after start-up can miss entities."""
@@ -81,7 +91,7 @@ def _settle(rclpy, node, until=None, seconds: float = DISCOVERY_S) -> None:  # n
     while True:
         ex.spin_once(timeout_sec=0.05)
         waited = time.monotonic() - start
-        if waited >= DISCOVERY_MAX_S or (waited >= seconds and (until is None or until(node))):
+        if waited >= DISCOVERY_MAX_S or (waited >= seconds and until(node)):
             return
 
 
@@ -106,22 +116,19 @@ def _own(name: str) -> bool:
 
 
 def cmd_topic_list(args: argparse.Namespace) -> int:
-    rclpy, node = _node("ros2_topic_list")
-    try:
-        _settle(rclpy, node, _graph_settled())
+    with _graph_node("ros2_topic_list", _graph_settled()) as node:
         for name, types in sorted(node.get_topic_names_and_types()):
             print(f"{name} [{', '.join(types)}]" if args.show_types else name)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
     return 0
 
 
 def cmd_topic_info(args: argparse.Namespace) -> int:
-    rclpy, node = _node("ros2_topic_info")
     topic = args.topic if args.topic.startswith("/") else "/" + args.topic
-    try:
-        _settle(rclpy, node, lambda n: n.count_publishers(topic) + n.count_subscribers(topic) > 0)
+
+    def seen(n) -> bool:  # noqa: ANN001
+        return n.count_publishers(topic) + n.count_subscribers(topic) > 0
+
+    with _graph_node("ros2_topic_info", seen) as node:
         types = dict(node.get_topic_names_and_types()).get(topic)
         if types is None:
             print(f"Unknown topic '{topic}'", file=sys.stderr)
@@ -130,26 +137,18 @@ def cmd_topic_info(args: argparse.Namespace) -> int:
         print(f"Publisher count: {node.count_publishers(topic)}")
         subs = [i for i in node.get_subscriptions_info_by_topic(topic) if not _own(i.node_name)]
         print(f"Subscription count: {len(subs)}")
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
     return 0
 
 
 def cmd_node_list(args: argparse.Namespace) -> int:
-    rclpy, node = _node("ros2_node_list")
-    try:
-        _settle(rclpy, node, _graph_settled())
+    with _graph_node("ros2_node_list", _graph_settled()) as node:
         names = {
             (ns.rstrip("/") + "/" + n)
             for n, ns in node.get_node_names_and_namespaces()
             if not _own(n)
         }
-        for name in sorted(names):
-            print(name)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    for name in sorted(names):
+        print(name)
     return 0
 
 
@@ -175,16 +174,17 @@ def rate_line(stamps: Sequence[float]) -> str | None:
 
 
 def cmd_topic_hz(args: argparse.Namespace) -> int:
+    import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from fcdl_sim.tools.echo import _discover, _import
 
     topic = args.topic if args.topic.startswith("/") else "/" + args.topic
-    rclpy, node = _node("ros2_topic_hz")
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
     stamps: list[float] = []
-    try:
+    interrupted = (KeyboardInterrupt, ExternalShutdownException)
+    with _graph_node("ros2_topic_hz") as node, contextlib.suppress(*interrupted):
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
         type_name, qos = _discover(node, topic, 5.0)
         if type_name is None:
             print(f"WARNING: topic [{topic}] does not appear to be published yet", file=sys.stderr)
@@ -203,11 +203,6 @@ def cmd_topic_hz(args: argparse.Namespace) -> int:
                 line = rate_line(stamps)
                 if line is not None:
                     print(line, flush=True)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
     return 0
 
 

@@ -1,22 +1,24 @@
-"""CDL baseline: training modes, CMI graph learning, graph use in prediction."""
+"""CDL baseline (``cdl``: CDL's own networks; ``cdl_masked``: the shared masked block):
+training modes, CMI graph learning, graph use in prediction, the exact table path."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from fcdl_model import ConfigError, build_model
+from fcdl_model import ConfigError, SequenceBatch, build_model
 from test_models_toydata import SMALL, N, toy_batch, toy_spec
 
 torch.set_num_threads(1)
 
 
-def test_cmi_update_keeps_true_edges_and_drops_absent_ones() -> None:
+@pytest.mark.parametrize("name", ["cdl", "cdl_masked"])
+def test_cmi_update_keeps_true_edges_and_drops_absent_ones(name: str) -> None:
     """On the toy dynamics (x_j' depends on x_j, x_{j-1} and the action) the CMI graph
     keeps every true edge and drops the others (true edges' CMI is 0.5-1 nats here, the
     others' stays below 0.05: the threshold is set between)."""
     spec = toy_spec()
-    config = {**SMALL["cdl"], "cmi_every": 5, "cmi_threshold": 0.1}
-    model = build_model("cdl", spec, config, seed=0)
+    config = {**SMALL[name], "cmi_every": 5, "cmi_threshold": 0.1}
+    model = build_model(name, spec, config, seed=0)
     gen = torch.Generator().manual_seed(0)
     opt = model.make_optimizer()
     held_out = toy_batch(256, 2, gen)
@@ -33,13 +35,15 @@ def test_cmi_update_keeps_true_edges_and_drops_absent_ones() -> None:
     far = [(j, i) for j in range(N) for i in range(N) if i not in (j, j - 1)]
     assert not any(bool(graph[j, i]) for j, i in far), model.cmi
     assert logs["edges"] == float(graph.sum())
-    assert {"full_pred_loss", "drop_pred_loss", "causal_pred_loss"} <= set(logs)
+    drop = "masked" if name == "cdl" else "drop"
+    assert {"full_pred_loss", f"{drop}_pred_loss", "causal_pred_loss"} <= set(logs)
 
 
-def test_predictions_use_the_graph() -> None:
+@pytest.mark.parametrize("name", ["cdl", "cdl_masked"])
+def test_predictions_use_the_graph(name: str) -> None:
     """An input outside the graph never changes a head's prediction."""
     spec = toy_spec()
-    model = build_model("cdl", spec, SMALL["cdl"], seed=1)
+    model = build_model(name, spec, SMALL[name], seed=1)
     with torch.no_grad():
         model.cmi.fill_(1.0)
         model.cmi[0, 3] = -1.0  # x3 -> x0 removed
@@ -55,8 +59,75 @@ def test_predictions_use_the_graph() -> None:
     assert not adj[:, 0, 3].any() and adj[:, 1, 3].all()
 
 
-def test_cmi_config_is_checked() -> None:
+@pytest.mark.parametrize("name", ["cdl", "cdl_masked"])
+def test_cmi_config_is_checked(name: str) -> None:
     with pytest.raises(ConfigError, match="cmi_tau"):
-        build_model("cdl", toy_spec(), {"cmi_tau": 1.0})
+        build_model(name, toy_spec(), {"cmi_tau": 1.0})
     with pytest.raises(ConfigError, match="cmi_every"):
-        build_model("cdl", toy_spec(), {"cmi_every": 0})
+        build_model(name, toy_spec(), {"cmi_every": 0})
+    if name == "cdl":
+        with pytest.raises(ConfigError, match="feature_dims"):
+            build_model(name, toy_spec(), {"feature_dims": []})
+
+
+def _double(batch: SequenceBatch) -> SequenceBatch:
+    return SequenceBatch(batch.state.double(), batch.actions.double(), batch.next_states.double())
+
+
+def _loss_and_grads(model, batch: SequenceBatch) -> tuple[float, list[torch.Tensor]]:  # noqa: ANN001
+    model.zero_grad()
+    model._gen = None  # same sampling noise for every call
+    model.updates.zero_()
+    loss, _ = model.loss(batch)
+    loss.backward()
+    return float(loss.detach()), [p.grad.clone() for p in model.parameters()]
+
+
+def test_table_path_equals_dense_path_with_rollout_gradients() -> None:
+    """One-hot lookups (with the zero-valued Jacobian term for the straight-through
+    samples of steps 2-3) give the dense network's loss and every parameter gradient;
+    without the Jacobian term the gradients differ (so the term matters)."""
+    spec = toy_spec()
+    model = build_model("cdl", spec, SMALL["cdl"], seed=0).double()
+    batch = _double(toy_batch(8, 3, torch.Generator().manual_seed(0)))
+    table = _loss_and_grads(model, batch)
+    features = model.net.features
+    model.net.features = lambda x, force_dense=False: features(x, True)
+    dense = _loss_and_grads(model, batch)
+    assert table[0] == pytest.approx(dense[0], abs=1e-12)
+    for g1, g2 in zip(table[1], dense[1]):
+        assert torch.allclose(g1, g2, atol=1e-12)
+    model.net.features = features
+    real_table = model.net._table
+
+    def no_jacobian(i: int, with_jacobian: bool) -> tuple:
+        t, j = real_table(i, with_jacobian)
+        return t, None if j is None else torch.zeros_like(j)
+
+    model.net._table = no_jacobian
+    wrong = _loss_and_grads(model, batch)
+    model.net._table = real_table
+    assert wrong[0] == pytest.approx(dense[0], abs=1e-12)  # the term is zero-valued
+    assert not all(torch.allclose(g1, g2) for g1, g2 in zip(wrong[1], dense[1]))
+    detached = build_model("cdl", spec, {**SMALL["cdl"], "rollout_grad": False}, seed=0).double()
+    cut = _loss_and_grads(detached, batch)
+    assert not all(torch.allclose(g1, g2) for g1, g2 in zip(cut[1], dense[1]))
+
+
+def test_causal_term_left_out_on_cmi_update_steps() -> None:
+    spec = toy_spec()
+    model = build_model("cdl", spec, {**SMALL["cdl"], "cmi_every": 3}, seed=0)
+    batch = toy_batch(16, 2, torch.Generator().manual_seed(0))
+    flags = [model.loss(batch)[1]["causal_term"] for _ in range(6)]
+    assert flags == [1.0, 1.0, 0.0, 1.0, 1.0, 0.0]
+    _, logs = model.loss(batch)
+    sums = sum(logs[f"{m}_pred_loss"] for m in ("full", "masked", "causal")) * 2 * N
+    assert logs["loss"] == pytest.approx(sums, rel=1e-5)  # summed over variables and steps
+
+
+def test_every_parameter_gets_a_gradient() -> None:
+    spec = toy_spec()
+    model = build_model("cdl", spec, SMALL["cdl"], seed=0)
+    model.loss(toy_batch(32, 3, torch.Generator().manual_seed(0)))[0].backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()]
+    assert not missing

@@ -57,6 +57,12 @@ def test_parameter_counts_chemical() -> None:
     assert _count(build_model("ncd", spec)) == 2_154_418 + 14_080 + 202_925
     assert _count(build_model("mlp", spec)) == 2_253_874
     assert _count(build_model("gnn", spec)) == 1_892_402
+    # CDL: per (head, input) feature nets [128, 128] (first layer per input class),
+    # generative [128, 128] per head, per-variable output layer
+    first = 10 * (10 * (5 * 128 + 128) + (50 * 128 + 128))
+    assert _count(build_model("cdl", spec)) == first + 110 * (128 * 128 + 128) + 10 * (
+        2 * (128 * 128 + 128) + 128 * 5 + 5
+    )
     # Modular design (i): 10 x MLP 100 -> 128 x 4 -> 5
     assert _count(build_model("modular", spec)) == 10 * (
         100 * 128 + 128 + 3 * (128 * 128 + 128) + 128 * 5 + 5

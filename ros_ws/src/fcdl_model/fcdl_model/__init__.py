@@ -14,7 +14,17 @@ from .base import DynamicsModel, Prediction, RolloutResult, SequenceBatch
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import ConfigError, config_from_dict
 
-MODEL_NAMES = ("fcdl", "ncd", "oracle", "cdl", "grader", "mlp", "modular", "gnn")
+MODEL_NAMES = (
+    "fcdl",
+    "ncd",
+    "oracle",
+    "cdl",
+    "cdl_masked",
+    "grader",
+    "mlp",
+    "modular",
+    "gnn",
+)
 
 
 def _model_class(name: str) -> type[DynamicsModel]:
@@ -38,6 +48,10 @@ def _model_class(name: str) -> type[DynamicsModel]:
         from .models.cdl import CDLModel
 
         return CDLModel
+    if name == "cdl_masked":
+        from .models.cdl_masked import CDLMaskedModel
+
+        return CDLMaskedModel
     if name == "grader":
         from .models.grader import GRADERModel
 

@@ -160,10 +160,36 @@ class OracleConfig(MaskedNetConfig):
     """Oracle: the masked network with the spec's known global graph."""
 
 
+def _check_cmi(cfg: Any) -> None:
+    _positive(cfg, "cmi_every")
+    _non_negative(cfg, "cmi_threshold")
+    if not 0.0 <= cfg.cmi_tau < 1.0:
+        raise ConfigError("cmi_tau must be in [0, 1)")
+
+
 @dataclass
-class CDLConfig(MaskedNetConfig):
-    """CDL: the masked network with a global graph from CMI estimates (paper Table 6 for
-    Chemical: threshold 0.001, EMA 0.9, a CMI update every 10 updates)."""
+class CDLConfig(CommonConfig):
+    """CDL with its own networks: per (output, input) feature networks, element-wise max,
+    per-variable generative heads (paper Table 6 for Chemical: hidden 128, 4 hidden layers,
+    CMI threshold 0.001, EMA 0.9, a CMI update every 10 updates)."""
+
+    feature_dims: tuple[int, ...] = (128, 128)
+    generative_dims: tuple[int, ...] = (128, 128)
+    cmi_threshold: float = 1e-3
+    cmi_tau: float = 0.9
+    cmi_every: int = 10
+
+    def check(self) -> None:
+        super().check()
+        _positive_dims(self, "feature_dims")
+        _positive_dims(self, "generative_dims")
+        _check_cmi(self)
+
+
+@dataclass
+class CDLMaskedConfig(MaskedNetConfig):
+    """Variant ``cdl_masked``: the shared masked network with a global graph from CMI
+    estimates (same CMI settings as ``cdl``)."""
 
     cmi_threshold: float = 1e-3
     cmi_tau: float = 0.9
@@ -171,10 +197,7 @@ class CDLConfig(MaskedNetConfig):
 
     def check(self) -> None:
         super().check()
-        _positive(self, "cmi_every")
-        _non_negative(self, "cmi_threshold")
-        if not 0.0 <= self.cmi_tau < 1.0:
-            raise ConfigError("cmi_tau must be in [0, 1)")
+        _check_cmi(self)
 
 
 @dataclass
@@ -238,6 +261,7 @@ CONFIGS: dict[str, type[CommonConfig]] = {
     "ncd": NCDConfig,
     "oracle": OracleConfig,
     "cdl": CDLConfig,
+    "cdl_masked": CDLMaskedConfig,
     "grader": GRADERConfig,
     "mlp": MLPConfig,
     "modular": ModularConfig,

@@ -76,12 +76,17 @@ def bench_model(name: str, reps: int, seed: int = 0) -> dict:
     starts = _one_hot(torch.randint(0, 5, (10, 10), generator=gen), 5).repeat_interleave(64, 0)
     acts = Fn.one_hot(torch.randint(0, 50, (640, 3), generator=gen), 50).float()
     rollout = _time(lambda: model.rollout(starts, acts), reps=3 if slow else 3 * reps, warmup=1)
-    return {
+    out = {
         "parameters": sum(p.numel() for p in model.parameters()),
         "update": update,
         "predict_640": predict,
         "rollout_640x3": rollout,
     }
+    if name == "gnn":  # before: the per-(sample, pair) edge network at roll-out steps 2-3
+        model._grad_table_ok = False
+        out["update_direct_steps_2_3"] = _time(lambda: model.train_step(batch, opt), 2, 1)
+        model._grad_table_ok = True
+    return out
 
 
 def main() -> None:

@@ -10,6 +10,12 @@ One-hot table path (exact): when every state variable is categorical and the sta
 exactly one-hot and needs no input gradient (eval, and step 1 of a training roll-out), the
 edge network is evaluated once per (i, c_i, j, c_j) combination (90 x 25 rows for
 Chemical) instead of once per sample and pair, and each sample's messages are gathered.
+When the one-hot state needs an input gradient (the straight-through samples of training
+steps 2.., every state variable with the same number of classes), the values still come
+from the table and a zero-valued term supplies the exact input gradient from per-combination
+Jacobians of the edge network w.r.t. both one-hot inputs (forward mode, once per call):
+the edge network then runs on 2,250 rows plus 2,250 x 10 tangents per update instead of
+256 x 90 rows per roll-out step.
 """
 
 from __future__ import annotations
@@ -42,6 +48,32 @@ def _mlp(n_in: int, dims: tuple[int, ...], n_out: int, gen: torch.Generator) -> 
     return layers
 
 
+class _EdgeInputGrad(torch.autograd.Function):
+    """Zero-valued messages ``[B, N, E]`` whose gradient w.r.t. ``d = x - sg(x)``
+    (``[B, N, n]``, exactly zero) is the exact input gradient of the summed edge-network
+    messages at one-hot states: for pair p = (i, j) of sample b with combination row
+    ``r = idx[b, p]``, ``dL/dd[b, i, k] += g[b, i] . J[r, k]`` and
+    ``dL/dd[b, j, k] += g[b, i] . J[r, n + k]``."""
+
+    @staticmethod
+    def forward(ctx, d: Tensor, idx: Tensor, jac: Tensor, pi: Tensor, pj: Tensor) -> Tensor:  # noqa: ANN001
+        ctx.save_for_backward(idx, jac, pi, pj)
+        return d.new_zeros(d.shape[0], d.shape[1], jac.shape[-1])
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):  # noqa: ANN001, ANN205
+        idx, jac, pi, pj = ctx.saved_tensors
+        B, N = grad.shape[0], grad.shape[1]
+        n = jac.shape[1] // 2
+        gd = grad.new_zeros(B, N, n)
+        for s in range(0, B, 64):  # chunks keep the gathered Jacobian rows small
+            rows = jac[idx[s : s + 64]]  # [b, P, 2n, E]
+            val = torch.einsum("bpke,bpe->bpk", rows, grad[s : s + 64][:, pi])
+            gd[s : s + 64].index_add_(1, pi, val[..., :n])
+            gd[s : s + 64].index_add_(1, pj, val[..., n:])
+        return gd, None, None, None, None
+
+
 class GNNModel(DynamicsModel):
     """Fully connected graph network (dense graph)."""
 
@@ -66,6 +98,8 @@ class GNNModel(DynamicsModel):
         self.register_buffer("_off", torch.tensor(off, dtype=torch.long), persistent=False)
         self._cache: dict | None = None
         self._table_ok = all(v.kind == "categorical" for v in spec.state) and N > 1
+        # the gradient-table path (training steps 2..) needs one class count for all
+        self._grad_table_ok = self._table_ok and len({v.n for v in spec.state}) == 1
         if self._table_ok:
             ns = [v.n for v in spec.state]
             starts = [sum(ns[:i]) for i in range(N)]
@@ -103,6 +137,29 @@ class GNNModel(DynamicsModel):
                 x = torch.relu(x)
         return emb_tab, x
 
+    @torch.no_grad()
+    def _edge_jacobian(self, wa: Tensor, wb: Tensor, b1: Tensor) -> Tensor:
+        """Per pair combination row, the edge output's derivative along each one-hot
+        component of the sender and the receiver: ``[rows, 2n, E]`` (forward mode)."""
+        emb_tab = torch.cat([lin.weight.t() + lin.bias for lin in self.embed], dim=0)
+        pre = (emb_tab @ wa.t())[self._ri] + (emb_tab @ wb.t() + b1)[self._rj]  # [R, E1]
+        n = self.spec.state[0].n
+        # d emb_i / d x_i[k] = W_emb_i[:, k]; through the first layer's two halves
+        ta = torch.stack([lin.weight.t() @ wa.t() for lin in self.embed])  # [N, n, E1]
+        tb = torch.stack([lin.weight.t() @ wb.t() for lin in self.embed])
+        row_i = self._ri // n  # the row's variables
+        row_j = self._rj // n
+        t = torch.cat([ta[row_i], tb[row_j]], dim=1) * (pre > 0)[:, None, :]  # [R, 2n, E1]
+        h = torch.relu(pre)
+        for k, lin in enumerate(self.edge_net[1:]):
+            t = t @ lin.weight.t()
+            if k < len(self.edge_net) - 2:
+                pre = lin(h)
+                on = pre > 0
+                h = pre * on
+                t = t * on[:, None, :]
+        return t
+
     def shared_tables(self, key: tuple | None = None) -> contextlib.AbstractContextManager[None]:
         """Reuse the edge table across the steps of one loss call, or across evaluation
         calls until the weights change (:mod:`fcdl_model.table_cache`)."""
@@ -115,9 +172,10 @@ class GNNModel(DynamicsModel):
         state, action = inputs[:, : self.spec.state_width], inputs[:, self.spec.state_width :]
         first = self.edge_net[0]
         wa, wb = first.weight[:, :D], first.weight[:, D:]
+        needs_grad = state.requires_grad and torch.is_grad_enabled()
         use_table = (
             self._table_ok
-            and not (state.requires_grad and torch.is_grad_enabled())
+            and (not needs_grad or self._grad_table_ok)
             and exact_one_hot_state(self.spec, state)
         )
         if use_table:
@@ -138,6 +196,19 @@ class GNNModel(DynamicsModel):
             idx = self._base + cls[:, self._pi] * self._nj + cls[:, self._pj]  # [B, P]
             # sum over j != i of the pair rows: one bag of N-1 rows per (sample, node)
             msg = Fn.embedding_bag(idx.view(B * N, N - 1), x, mode="sum").view(B, N, -1)
+            if needs_grad:
+                jac = cache.get("jac") if cache is not None else None
+                if jac is None:
+                    jac = self._edge_jacobian(wa, wb, first.bias)
+                    if cache is not None:
+                        cache["jac"] = jac
+                d = (state - state.detach()).view(B, N, -1)
+                msg = msg + _EdgeInputGrad.apply(d, idx, jac, self._pi, self._pj)
+                # the node network sees the embeddings: a Linear of the one-hot (exact)
+                emb = torch.stack(
+                    [lin(state[:, sl]) for lin, sl in zip(self.embed, self.spec.state_slices())],
+                    dim=1,
+                )
         else:
             emb = torch.stack(
                 [lin(state[:, sl]) for lin, sl in zip(self.embed, self.spec.state_slices())],

@@ -33,6 +33,14 @@ SMALL = {
     "grader": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
     "mlp": dict(hidden_dims=[64, 64], lr=3e-3),
     "modular": dict(hidden_dims=[32, 32], lr=3e-3),
+    "nps": dict(
+        num_rules=4,
+        rule_embed_dim=16,
+        selector_dim=16,
+        feature_dims=[32, 32],
+        rule_dims=[32, 32],
+        lr=3e-3,
+    ),
     "gnn": dict(node_dim=32, edge_dim=32, edge_dims=[32], node_dims=[32], lr=3e-3),
 }
 

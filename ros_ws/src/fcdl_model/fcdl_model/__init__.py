@@ -24,6 +24,7 @@ MODEL_NAMES = (
     "mlp",
     "modular",
     "gnn",
+    "nps",
 )
 
 
@@ -64,6 +65,10 @@ def _model_class(name: str) -> type[DynamicsModel]:
         from .models.gnn import GNNModel
 
         return GNNModel
+    if name == "nps":
+        from .models.nps import NPSModel
+
+        return NPSModel
     raise ConfigError(f"unknown model {name!r} (known: {', '.join(MODEL_NAMES)})")
 
 

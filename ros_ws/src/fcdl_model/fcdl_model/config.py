@@ -43,7 +43,12 @@ def _exponents_as_floats(value: Any) -> Any:
 # the release's 1e-3, which is too weak against the scaled loss (docs/models.md, results.md).
 _MAGNETIC_GRAPH = {"learn_upper": True, "learn_action": True, "reg_coef": 0.1}
 ENV_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    "magnetic": {"*": {"normalize": True}, "fcdl": _MAGNETIC_GRAPH, "ncd": _MAGNETIC_GRAPH},
+    "magnetic": {
+        "*": {"normalize": True},
+        "fcdl": _MAGNETIC_GRAPH,
+        "ncd": _MAGNETIC_GRAPH,
+        "nps": {"num_rules": 15},  # paper Table 6
+    },
 }
 
 
@@ -216,6 +221,25 @@ class GRADERConfig(MaskedNetConfig):
 
 
 @dataclass
+class NPSConfig(CommonConfig):
+    """NPS (neural production systems; paper Table 6: 20 rules for Chemical, 15 for
+    Magnetic, selector / rule-embedding dims 128, feature encoder 128 x 2 layers, rule
+    networks 128 x 3 layers)."""
+
+    num_rules: int = 20
+    rule_embed_dim: int = 128
+    selector_dim: int = 128
+    feature_dims: tuple[int, ...] = (128, 128)
+    rule_dims: tuple[int, ...] = (128, 128, 128)
+
+    def check(self) -> None:
+        super().check()
+        _positive(self, "num_rules", "rule_embed_dim", "selector_dim")
+        _positive_dims(self, "feature_dims")
+        _positive_dims(self, "rule_dims")
+
+
+@dataclass
 class ModularConfig(CommonConfig):
     """Modular, design (i): one independent MLP per next-state variable."""
 
@@ -266,6 +290,7 @@ CONFIGS: dict[str, type[CommonConfig]] = {
     "mlp": MLPConfig,
     "modular": ModularConfig,
     "gnn": GNNConfig,
+    "nps": NPSConfig,
 }
 
 

@@ -1,0 +1,180 @@
+"""NPS: neural production systems (Goyal et al., 2021) as a factored dynamics model.
+
+Structure (as in CDL's public NPS baseline; paper Table 6 sizes): a feature encoder per
+state variable (first layer one-hot/value -> 128 with ReLU, then per-variable layers; ReLU
+between layers, none after the last) and one for the whole action; learned rule
+embeddings; for every next-state variable j (a "slot"):
+
+* a *rule selector*: attention of a query from j's feature against keys from the rule
+  embeddings -> one rule (hard Gumbel-softmax, straight-through, in training; argmax at
+  eval);
+* a *condition selector*: attention of a query from j's feature against keys from the
+  action feature and every state feature -> one context input;
+* the chosen rule's MLP on ``[feature_j, context feature]`` (ReLU between its layers and
+  after the last) and a per-rule, per-variable output layer.
+
+Attention: ``q = x_j W_q + b_q`` (per slot), ``k = y W_k + b_k`` (per key), logits
+``q . k / sqrt(d)``; weights ~ U(+-sqrt(d)), biases 0, rule embeddings ~ N(0, 1) (CDL's
+code). Other layers ~ U(+-sqrt(6/out)), biases U(+-1/sqrt(out)).
+
+Training computes every rule (the straight-through gradient of the rule choice needs each
+rule's output); evaluation runs each rule only on the rows that chose it (exact, since the
+choice is one-hot there). The model reports the dense graph.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as Fn
+from fcdl_sim.spec import FactoredSpec
+from torch import Tensor, nn
+
+from ..base import DynamicsModel, StepOutput
+from ..config import NPSConfig
+from .cdl_net import _layer
+from .mlp import split_outputs
+
+
+def _attention(n_query: int, q_dim: int, n_key: int, k_dim: int, d: int, gen: torch.Generator):  # noqa: ANN202
+    a = math.sqrt(d)
+    params = []
+    for n, dim in ((n_query, q_dim), (n_key, k_dim)):
+        w = nn.Parameter(torch.empty(n, dim, d))
+        with torch.no_grad():
+            w.uniform_(-a, a, generator=gen)
+        params += [w, nn.Parameter(torch.zeros(n, 1, d))]
+    return nn.ParameterList(params)
+
+
+def _hard_gumbel(logits: Tensor, gen: torch.Generator) -> Tensor:
+    """Straight-through hard Gumbel-softmax sample (value exactly one-hot), tau 1."""
+    u = torch.rand(logits.shape, generator=gen, device=logits.device)
+    soft = torch.softmax(logits - torch.log(-torch.log(u.clamp(1e-10, 1.0 - 1e-7))), dim=-1)
+    hard = Fn.one_hot(soft.argmax(-1), logits.shape[-1]).to(soft.dtype)
+    return hard + (soft - soft.detach())
+
+
+class NPSModel(DynamicsModel):
+    """Rule slots with learned rule and condition selection (dense graph)."""
+
+    name = "nps"
+
+    def __init__(self, spec: FactoredSpec, config: NPSConfig, seed: int = 0) -> None:
+        super().__init__(spec, config, seed)
+        gen = torch.Generator().manual_seed(int(seed))
+        c = config
+        N, R = self.N, int(c.num_rules)
+        fd = [int(d) for d in c.feature_dims]
+        E = fd[-1]
+        self.E, self.R = E, R
+        # action encoder (one network for the whole action vector)
+        self.act = nn.ParameterList()
+        prev = spec.action_width
+        for d in fd:
+            self.act.extend(_layer((prev,), d, gen))
+            prev = d
+        # state encoders: first layer per variable, later layers stacked [N, ., .]
+        self.st1 = nn.ParameterList()
+        for v in spec.state:
+            self.st1.extend(_layer((v.width,), fd[0], gen))
+        self.st = nn.ParameterList()
+        for a, b in zip(fd[:-1], fd[1:]):
+            self.st.extend(_layer((N, a), b, gen))
+        self.rule_embed = nn.Parameter(
+            torch.randn(R, int(c.rule_embed_dim), generator=gen, dtype=torch.float32)
+        )
+        self.rule_sel = _attention(N, E, R, int(c.rule_embed_dim), int(c.selector_dim), gen)
+        self.cond_sel = _attention(N, E, N + 1, E, int(c.selector_dim), gen)
+        self.rule = nn.ParameterList()
+        prev = 2 * E
+        for d in c.rule_dims:
+            self.rule.extend(_layer((R, prev), int(d), gen))
+            prev = int(d)
+        self.out_width = [
+            v.n if v.kind == "categorical" else v.dim * (2 if c.learn_std else 1)
+            for v in spec.state
+        ]
+        self.out = nn.ParameterList()
+        for o in self.out_width:
+            self.out.extend(_layer((R, prev), o, gen))
+
+    # ------------------------------------------------------------------ pieces
+    @staticmethod
+    def _mlp(x: Tensor, params: nn.ParameterList, relu_last: bool = False) -> Tensor:
+        n = len(params) // 2
+        for k in range(n):
+            w, b = params[2 * k], params[2 * k + 1]
+            x = torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
+            if k < n - 1 or relu_last:
+                x = torch.relu(x)
+        return x
+
+    def _encode(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
+        """State features ``[N, B, E]`` and action feature ``[B, E]``."""
+        sw = self.spec.state_width
+        state, action = inputs[:, :sw], inputs[:, sw:]
+        first = [
+            torch.relu(torch.addmm(self.st1[2 * j + 1], state[:, sl], self.st1[2 * j]))
+            for j, sl in enumerate(self.spec.state_slices())
+        ]
+        h = torch.stack(first)  # [N, B, F0]
+        if len(self.st):
+            h = self._mlp(h, self.st)
+        return h, self._mlp(action, self.act)
+
+    def _attend(self, att: nn.ParameterList, q: Tensor, k: Tensor) -> Tensor:
+        """Logits ``[B, N, K]`` of queries ``q [N, B, .]`` against keys ``k [K, B|1, .]``."""
+        wq, bq, wk, bk = att
+        query = torch.baddbmm(bq, q, wq)  # [N, B, d]
+        key = torch.baddbmm(bk, k, wk)  # [K, B|1, d]
+        logits = torch.einsum("nbd,kbd->bnk", query, key.expand(-1, q.shape[1], -1))
+        return logits / math.sqrt(wq.shape[-1])
+
+    def selections(self, inputs: Tensor, train: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(state features [N,B,E], slot features [N+1,B,E], rule one-hot [B,N,R],
+        condition one-hot [B,N,N+1])`` (hard samples in training, argmax at eval)."""
+        st, af = self._encode(inputs)
+        sa = torch.cat([af[None], st], dim=0)  # slot 0: the action, then the states
+        rule_logits = self._attend(self.rule_sel, st, self.rule_embed[:, None, :])
+        cond_logits = self._attend(self.cond_sel, st, sa)
+        if train:
+            gen = self.generator()
+            rule, cond = _hard_gumbel(rule_logits, gen), _hard_gumbel(cond_logits, gen)
+        else:
+            rule = Fn.one_hot(rule_logits.argmax(-1), self.R).to(st.dtype)
+            cond = Fn.one_hot(cond_logits.argmax(-1), self.N + 1).to(st.dtype)
+        return st, sa, rule, cond
+
+    def _step(self, inputs: Tensor, train: bool) -> StepOutput:
+        B, N, R = inputs.shape[0], self.N, self.R
+        st, sa, rule, cond = self.selections(inputs, train)
+        ctx = torch.einsum("bnm,mbe->nbe", cond, sa)
+        rin = torch.cat([st, ctx], dim=-1)  # [N, B, 2E]
+        outs: list[Tensor] = []
+        if train or torch.is_grad_enabled():
+            h = self._mlp(rin.reshape(1, N * B, -1).expand(R, -1, -1), self.rule, True)
+            h = h.view(R, N, B, -1)
+            for j in range(N):
+                y = torch.baddbmm(self.out[2 * j + 1], h[:, j], self.out[2 * j])  # [R, B, o]
+                outs.append(torch.einsum("rbo,br->bo", y, rule[:, j]))
+        else:  # one-hot choice: each rule only on the rows that chose it (exact)
+            chosen = rule.argmax(-1).t().reshape(-1)  # [N*B], row = (j, b)
+            flat = rin.reshape(N * B, -1)
+            h_all = flat.new_empty(N * B, self.rule[-2].shape[-1])
+            for r in torch.unique(chosen).tolist():
+                rows = (chosen == r).nonzero().squeeze(1)
+                h = flat.index_select(0, rows)
+                n = len(self.rule) // 2
+                for k in range(n):
+                    h = torch.relu(torch.addmm(self.rule[2 * k + 1][r], h, self.rule[2 * k][r]))
+                h_all[rows] = h
+            h_all = h_all.view(N, B, -1)
+            ch = chosen.view(N, B)
+            for j in range(N):
+                w, b = self.out[2 * j][ch[j]], self.out[2 * j + 1][ch[j]]  # [B, h, o], [B, 1, o]
+                outs.append(torch.baddbmm(b, h_all[j][:, None, :], w).squeeze(1))
+        c = self.config
+        y = torch.cat(outs, dim=-1)
+        return StepOutput(split_outputs(self.spec, y, c.learn_std, c.log_std_min, c.log_std_max))

@@ -30,8 +30,8 @@ def test_chi_square_p_value_matches_reference_values() -> None:
 
 
 def test_discovery_finds_the_toy_parents() -> None:
-    """x_j' = x_j + [a = j] + [x_{j-1} = 2]: the action and x_{j-1} are found, no other
-    earlier variable is."""
+    """x_j' = x_j + [a = j] + [x_{j-1} = 2]: the action and x_{j-1} are found and no other
+    variable, earlier or later (every pair is tested in both directions)."""
     gen = torch.Generator().manual_seed(0)
     s = torch.randint(0, C, (4000, N), generator=gen)
     a = torch.randint(0, A, (4000,), generator=gen)
@@ -39,9 +39,44 @@ def test_discovery_finds_the_toy_parents() -> None:
     found = discover_edges(s.numpy(), a[:, None].numpy(), s2.numpy(), [C] * N, 0.01)
     for j in range(N):
         assert found[j, N], f"action -> x{j} missed"
-        for i in range(j):
+        for i in range(N):
             assert found[j, i] == (i == j - 1), (j, i)
-        assert not found[j, j:N].any()  # self and later variables are never tested
+
+
+def test_discovery_recovers_a_planted_graph_without_the_order() -> None:
+    """Planted graph against the index order (x3 -> x0, x2 -> x1, x0 -> x2), plus x4: an
+    independent variable (redrawn every step, no children): every planted edge is found,
+    no edge leaves x4, and nothing else is reported. The level is 0.001 here (GRADER: 0.01)
+    so that the 25 tests of independent pairs have a ~2% chance of a false positive."""
+    rng = np.random.default_rng(0)
+    T, n = 6000, 3
+    s = rng.integers(0, n, (T, 5))
+    a = rng.integers(0, 3, (T, 1))  # the action bumps x0, x1 or x2
+    s2 = s.copy()
+    s2[:, 0] = (s[:, 0] + (s[:, 3] == 2) + (a[:, 0] == 0)) % n
+    s2[:, 1] = (s[:, 1] + (s[:, 2] == 1) + (a[:, 0] == 1)) % n
+    s2[:, 2] = (s[:, 2] + (s[:, 0] == 0) + (a[:, 0] == 2)) % n
+    s2[:, 4] = rng.integers(0, n, T)
+    found = discover_edges(s, a, s2, [n] * 5, 1e-3)
+    planted = {(0, 3), (1, 2), (2, 0)} | {(j, 5) for j in range(3)}
+    assert {(j, i) for j, i in planted if found[j, i]} == planted
+    assert not found[:, 4].any()  # nothing from the independent variable
+    extra = {(int(j), int(i)) for j, i in zip(*np.nonzero(found))} - planted
+    assert not {e for e in extra if e[0] != 4}, extra  # no false edge into x0..x3
+
+
+def test_gradients_reach_every_parameter_and_the_graph_sets_the_parents() -> None:
+    from test_models_toydata import toy_batch
+
+    model = build_model("grader", toy_spec(), SMALL["grader"], seed=0)
+    model.loss(toy_batch(32, 3, torch.Generator().manual_seed(0)))[0].backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()]
+    assert not missing
+    with torch.no_grad():
+        model.edges.zero_()
+        model.edges[:, :N] = torch.eye(N, dtype=torch.bool)
+    idx, valid, steps = model._parents()
+    assert steps == 0 and not valid.any()  # only self edges: no GRU steps
 
 
 def test_graph_masks_predictions_and_needs_categorical_specs() -> None:

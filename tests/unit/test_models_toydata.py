@@ -30,7 +30,7 @@ SMALL = {
     "oracle": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
     "cdl": dict(feature_dims=[32, 32], generative_dims=[32], lr=3e-3),
     "cdl_masked": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
-    "grader": dict(feature_dim=32, head_dims=[32, 32], lr=3e-3),
+    "grader": dict(embed_dim=32, hidden_dim=32, lr=3e-3),
     "mlp": dict(hidden_dims=[64, 64], lr=3e-3),
     "modular": dict(hidden_dims=[32, 32], lr=3e-3),
     "nps": dict(

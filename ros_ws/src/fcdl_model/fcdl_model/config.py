@@ -206,16 +206,19 @@ class CDLMaskedConfig(MaskedNetConfig):
 
 
 @dataclass
-class GRADERConfig(MaskedNetConfig):
-    """GRADER: the masked network with a global graph from chi-square tests on the stored
-    data (discovery every 10 episodes, p < 0.01; GRADER's defaults)."""
+class GRADERConfig(CommonConfig):
+    """GRADER: per-variable GRUs over the parents' embeddings in a global graph from
+    chi-square tests on the stored data (paper Table 6: embedding 128, GRU hidden 128;
+    discovery every 10 episodes, p < 0.01: GRADER's defaults)."""
 
+    embed_dim: int = 128
+    hidden_dim: int = 128
     discover_every: int = 10
     p_value: float = 0.01
 
     def check(self) -> None:
         super().check()
-        _positive(self, "discover_every")
+        _positive(self, "discover_every", "embed_dim", "hidden_dim")
         if not 0.0 < self.p_value < 1.0:
             raise ConfigError("p_value must be in (0, 1)")
 

@@ -60,6 +60,8 @@ def test_parameter_counts_chemical() -> None:
     # CDL: per (head, input) feature nets [128, 128] (first layer per input class),
     # generative [128, 128] per head, per-variable output layer
     first = 10 * (10 * (5 * 128 + 128) + (50 * 128 + 128))
+    assert _count(build_model("grader", spec)) == 1_011_378
+    assert _count(build_model("nps", spec)) == 2_487_912
     assert _count(build_model("cdl", spec)) == first + 110 * (128 * 128 + 128) + 10 * (
         2 * (128 * 128 + 128) + 128 * 5 + 5
     )

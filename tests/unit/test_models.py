@@ -57,6 +57,14 @@ def test_parameter_counts_chemical() -> None:
     assert _count(build_model("ncd", spec)) == 2_154_418 + 14_080 + 202_925
     assert _count(build_model("mlp", spec)) == 2_253_874
     assert _count(build_model("gnn", spec)) == 1_892_402
+    # CDL: per (head, input) feature nets [128, 128] (first layer per input class),
+    # generative [128, 128] per head, per-variable output layer
+    first = 10 * (10 * (5 * 128 + 128) + (50 * 128 + 128))
+    assert _count(build_model("grader", spec)) == 1_011_378
+    assert _count(build_model("nps", spec)) == 2_487_912
+    assert _count(build_model("cdl", spec)) == first + 110 * (128 * 128 + 128) + 10 * (
+        2 * (128 * 128 + 128) + 128 * 5 + 5
+    )
     # Modular design (i): 10 x MLP 100 -> 128 x 4 -> 5
     assert _count(build_model("modular", spec)) == 10 * (
         100 * 128 + 128 + 3 * (128 * 128 + 128) + 128 * 5 + 5
@@ -389,6 +397,9 @@ def test_model_learns_toy_dynamics(name: str) -> None:
     acc = rollout_accuracy(model, held_out)
     baseline = copy_accuracy(held_out)
     assert baseline < 0.5
+    if name == "nps":  # one context input per slot: x_j' needs x_j, x_{j-1} and the action
+        assert acc > baseline + 0.1 and acc > before + 0.1, (name, before, acc, logs)
+        return
     assert acc >= 0.85 and acc > baseline + 0.3, (name, before, acc, logs)
 
 

@@ -43,7 +43,12 @@ def _exponents_as_floats(value: Any) -> Any:
 # the release's 1e-3, which is too weak against the scaled loss (docs/models.md, results.md).
 _MAGNETIC_GRAPH = {"learn_upper": True, "learn_action": True, "reg_coef": 0.1}
 ENV_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    "magnetic": {"*": {"normalize": True}, "fcdl": _MAGNETIC_GRAPH, "ncd": _MAGNETIC_GRAPH},
+    "magnetic": {
+        "*": {"normalize": True},
+        "fcdl": _MAGNETIC_GRAPH,
+        "ncd": _MAGNETIC_GRAPH,
+        "nps": {"num_rules": 15},  # paper Table 6
+    },
 }
 
 
@@ -160,10 +165,36 @@ class OracleConfig(MaskedNetConfig):
     """Oracle: the masked network with the spec's known global graph."""
 
 
+def _check_cmi(cfg: Any) -> None:
+    _positive(cfg, "cmi_every")
+    _non_negative(cfg, "cmi_threshold")
+    if not 0.0 <= cfg.cmi_tau < 1.0:
+        raise ConfigError("cmi_tau must be in [0, 1)")
+
+
 @dataclass
-class CDLConfig(MaskedNetConfig):
-    """CDL: the masked network with a global graph from CMI estimates (paper Table 6 for
-    Chemical: threshold 0.001, EMA 0.9, a CMI update every 10 updates)."""
+class CDLConfig(CommonConfig):
+    """CDL with its own networks: per (output, input) feature networks, element-wise max,
+    per-variable generative heads (paper Table 6 for Chemical: hidden 128, 4 hidden layers,
+    CMI threshold 0.001, EMA 0.9, a CMI update every 10 updates)."""
+
+    feature_dims: tuple[int, ...] = (128, 128)
+    generative_dims: tuple[int, ...] = (128, 128)
+    cmi_threshold: float = 1e-3
+    cmi_tau: float = 0.9
+    cmi_every: int = 10
+
+    def check(self) -> None:
+        super().check()
+        _positive_dims(self, "feature_dims")
+        _positive_dims(self, "generative_dims")
+        _check_cmi(self)
+
+
+@dataclass
+class CDLMaskedConfig(MaskedNetConfig):
+    """Variant ``cdl_masked``: the shared masked network with a global graph from CMI
+    estimates (same CMI settings as ``cdl``)."""
 
     cmi_threshold: float = 1e-3
     cmi_tau: float = 0.9
@@ -171,25 +202,44 @@ class CDLConfig(MaskedNetConfig):
 
     def check(self) -> None:
         super().check()
-        _positive(self, "cmi_every")
-        _non_negative(self, "cmi_threshold")
-        if not 0.0 <= self.cmi_tau < 1.0:
-            raise ConfigError("cmi_tau must be in [0, 1)")
+        _check_cmi(self)
 
 
 @dataclass
-class GRADERConfig(MaskedNetConfig):
-    """GRADER: the masked network with a global graph from chi-square tests on the stored
-    data (discovery every 10 episodes, p < 0.01; GRADER's defaults)."""
+class GRADERConfig(CommonConfig):
+    """GRADER: per-variable GRUs over the parents' embeddings in a global graph from
+    chi-square tests on the stored data (paper Table 6: embedding 128, GRU hidden 128;
+    discovery every 10 episodes, p < 0.01: GRADER's defaults)."""
 
+    embed_dim: int = 128
+    hidden_dim: int = 128
     discover_every: int = 10
     p_value: float = 0.01
 
     def check(self) -> None:
         super().check()
-        _positive(self, "discover_every")
+        _positive(self, "discover_every", "embed_dim", "hidden_dim")
         if not 0.0 < self.p_value < 1.0:
             raise ConfigError("p_value must be in (0, 1)")
+
+
+@dataclass
+class NPSConfig(CommonConfig):
+    """NPS (neural production systems; paper Table 6: 20 rules for Chemical, 15 for
+    Magnetic, selector / rule-embedding dims 128, feature encoder 128 x 2 layers, rule
+    networks 128 x 3 layers)."""
+
+    num_rules: int = 20
+    rule_embed_dim: int = 128
+    selector_dim: int = 128
+    feature_dims: tuple[int, ...] = (128, 128)
+    rule_dims: tuple[int, ...] = (128, 128, 128)
+
+    def check(self) -> None:
+        super().check()
+        _positive(self, "num_rules", "rule_embed_dim", "selector_dim")
+        _positive_dims(self, "feature_dims")
+        _positive_dims(self, "rule_dims")
 
 
 @dataclass
@@ -238,10 +288,12 @@ CONFIGS: dict[str, type[CommonConfig]] = {
     "ncd": NCDConfig,
     "oracle": OracleConfig,
     "cdl": CDLConfig,
+    "cdl_masked": CDLMaskedConfig,
     "grader": GRADERConfig,
     "mlp": MLPConfig,
     "modular": ModularConfig,
     "gnn": GNNConfig,
+    "nps": NPSConfig,
 }
 
 

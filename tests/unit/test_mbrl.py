@@ -203,7 +203,7 @@ def test_cdl_gets_held_out_batches_in_the_loop_and_resumes_exactly(tmp_path: Pat
     cdl = [
         *TINY,
         "model.name=cdl",
-        "model.config={feature_dim: 16, head_dims: [16, 16], cmi_every: 5}",
+        "model.config={feature_dims: [16, 16], generative_dims: [16, 16], cmi_every: 5}",
     ]
 
     def final_cmi(run: Path) -> torch.Tensor:
@@ -227,7 +227,7 @@ def test_grader_discovers_in_the_loop_and_resumes_exactly(tmp_path: Path) -> Non
     grader = [
         *TINY,
         "model.name=grader",
-        "model.config={feature_dim: 16, head_dims: [16, 16], discover_every: 2}",
+        "model.config={embed_dim: 16, hidden_dim: 16, discover_every: 2}",
     ]
 
     def final_model(run: Path):  # noqa: ANN202

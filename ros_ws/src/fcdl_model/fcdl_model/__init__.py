@@ -1,6 +1,8 @@
 """fcdl_model: dynamics models (FCDL and baselines), VQ codebook, checkpoints.
 
-Pure Python + PyTorch (no ROS imports). Entry point: :func:`build_model`.
+Pure Python + PyTorch (no ROS imports). Library calls (docs/api.md): :func:`build_model`,
+:func:`make_buffer` / :func:`random_buffer` (replay buffers), :class:`Trainer` (updates on a
+buffer), :func:`save_checkpoint` / :func:`load_checkpoint`; metrics in :mod:`fcdl_model.metrics`.
 """
 
 from __future__ import annotations
@@ -11,8 +13,12 @@ import torch
 from fcdl_sim.spec import FactoredSpec
 
 from .base import DynamicsModel, Prediction, RolloutResult, SequenceBatch
+from .buffers import make_buffer, random_buffer
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import ConfigError, config_from_dict
+from .data import collect_random_episodes
+from .replay import EpisodeReplayBuffer
+from .trainer import Trainer
 
 MODEL_NAMES = ("fcdl", "ncd", "oracle", "cdl", "grader", "mlp", "modular", "gnn")
 
@@ -76,11 +82,16 @@ __all__ = [
     "CheckpointError",
     "ConfigError",
     "DynamicsModel",
+    "EpisodeReplayBuffer",
     "Prediction",
     "RolloutResult",
     "SequenceBatch",
+    "Trainer",
     "build_model",
+    "collect_random_episodes",
     "config_from_dict",
     "load_checkpoint",
+    "make_buffer",
+    "random_buffer",
     "save_checkpoint",
 ]

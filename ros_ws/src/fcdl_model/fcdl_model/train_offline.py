@@ -412,12 +412,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
-    """Train and evaluate (see module docstring)."""
-    from tqdm import tqdm
-
+    """Train and evaluate (see module docstring); updates go through :class:`Trainer`."""
     from . import build_model
-    from .checkpoint import load_checkpoint, save_checkpoint
+    from .buffers import make_buffer
     from .runtime import keep_freed_memory, thread_layout
+    from .trainer import Trainer
 
     keep_freed_memory()
     t_start = time.time()
@@ -439,22 +438,22 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
         spec = env.spec_factored
     # build the model first: a bad model.* key fails before any data is collected
     model = build_model(args.model, spec, config=cfg["model"], device=args.device, seed=args.seed)
-    opt = model.make_optimizer()
-    step = 0
+    trainer_kw = {
+        "batch_size": tr["batch_size"],
+        "n_step": tr["n_step"],
+        "held_out_batch_size": cfg["eval"]["id_batch"],
+        "held_out_n_step": cfg["eval"]["n_step"],
+    }
     timing = {"collect_s": 0.0, "train_s": 0.0, "eval_s": 0.0}
     if args.resume:
-        model, _extra = load_checkpoint(out / "checkpoint.pt", spec=spec, device=args.device)
-        opt = model.make_optimizer()
-        state = torch.load(out / "train_state.pt", map_location="cpu", weights_only=True)
-        opt.load_state_dict(state["optimizer"])
-        step = int(state["step"])
+        trainer = Trainer.load(out, spec=spec, device=args.device, **trainer_kw)
+        model, buffer = trainer.model, trainer.buffer
         timing = json.loads((out / "timing.json").read_text())
-        buffer = EpisodeReplayBuffer.load(out / "replay.npz", device=device)
         if magnetic:
             test_buffer = EpisodeReplayBuffer.load(out / "test_replay.npz", device=device)
         # drop evaluations written after the checkpoint (an interrupted run redoes them)
         lines = (out / "metrics.jsonl").read_text().splitlines()
-        kept = [x for x in lines if x.strip() and json.loads(x)["step"] <= step]
+        kept = [x for x in lines if x.strip() and json.loads(x)["step"] <= trainer.step]
         (out / "metrics.jsonl").write_text("".join(x + "\n" for x in kept))
     else:
         (out / "config.json").write_text(
@@ -482,10 +481,12 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
         from .data import collect_random_episodes
 
         rp = cfg["replay"]
-        buffer = EpisodeReplayBuffer(
-            spec, rp["capacity"], rp["train_fraction"], rp["max_sample_time"],
-            seed=args.seed + 1_000_003, device=device,
-        )  # fmt: skip
+        buffer_kw = {
+            "capacity": rp["capacity"],
+            "train_fraction": rp["train_fraction"],
+            "max_sample_time": rp["max_sample_time"],
+            "device": device,
+        }
         if magnetic:
             _, data = collect_magnetic(
                 "train", args.backend, args.transitions, np.random.default_rng([args.seed, 1])
@@ -496,23 +497,19 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
                 cfg["env"]["test_transitions"],
                 np.random.default_rng([args.seed, 3]),
             )
-            test_buffer = EpisodeReplayBuffer(
-                test_spec, rp["capacity"], 1.0, rp["max_sample_time"],
-                seed=args.seed + 2_000_003, device=device,
-            )  # fmt: skip
-            test_buffer.add_episodes(**test_data)
+            test_kw = {**buffer_kw, "train_fraction": 1.0}
+            test_buffer = make_buffer(test_spec, test_data, seed=args.seed + 2_000_003, **test_kw)
             test_buffer.save(out / "test_replay.npz")
         else:
             n_eps = math.ceil(args.transitions / env.max_steps)
             data = collect_random_episodes(env, n_eps, np.random.default_rng([args.seed, 1]))
-        buffer.add_episodes(**data)
-        fit = buffer.sample_transitions(
-            20_000, False, "train", np.random.default_rng([args.seed, 4])
-        )
-        model.fit_normalization(fit.state, fit.action, fit.next_state)  # no-op unless normalize
-        if model.wants_data:
-            model.observe_data(buffer)  # GRADER: one discovery on the whole data set
+        buffer = make_buffer(spec, data, seed=args.seed + 1_000_003, **buffer_kw)
+        trainer = Trainer(model, buffer, **trainer_kw)
+        # input scaling (normalize only) and GRADER's one discovery on the whole data set
+        trainer.prepare(np.random.default_rng([args.seed, 4]))
         timing["collect_s"] = time.time() - t0
+    trainer.timing["train_s"] = timing["train_s"]
+    trainer.timing["eval_s"] = timing["eval_s"]
 
     if magnetic:
 
@@ -525,53 +522,29 @@ def run(args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
         def evaluate_run(with_graphs: bool) -> dict[str, Any]:
             return evaluate(model, buffer, cfg, args.seed, noise_fn, levels, with_graphs)
 
-    def save(step: int) -> None:
-        save_checkpoint(out / "checkpoint.pt", model, extra={"step": step})
-        torch.save(
-            {"optimizer": opt.state_dict(), "step": step},
-            out / "train_state.pt",
-        )
-        buffer.save(out / "replay.npz")
+    def save(trainer: Trainer) -> None:
+        trainer.save(out)  # checkpoint.pt, train_state.pt, replay.npz
+        timing.update(train_s=trainer.timing["train_s"], eval_s=trainer.timing["eval_s"])
         (out / "timing.json").write_text(json.dumps(timing))
 
-    def do_eval(step: int, final: bool = False) -> dict[str, Any]:
-        t0 = time.time()
-        ev = evaluate_run(with_graphs=final)
-        ev["step"] = step
+    def do_eval(trainer: Trainer) -> dict[str, Any]:
+        ev = evaluate_run(with_graphs=False)
+        ev["step"] = trainer.step
         with open(out / "metrics.jsonl", "a") as f:
             f.write(json.dumps(_jsonable(ev)) + "\n")
-        timing["eval_s"] += time.time() - t0
-        return ev
+        return _summary(ev)  # shown on the progress bar
 
-    bar = tqdm(
-        total=args.updates, initial=step, disable=args.no_progress, desc=args.model,
-        dynamic_ncols=True, file=sys.stderr,
-    )  # fmt: skip
-    model.train()
-    logs: dict[str, float] = {}
-    t_train = time.time()
-    while step < args.updates:
-        batch = buffer.sample_sequences(tr["batch_size"], tr["n_step"], "train")
-        logs = model.train_step(batch, opt)  # model.loss, backward, clip, Adam step
-        step += 1
-        if model.held_out_every and step % model.held_out_every == 0:  # CDL's CMI update
-            held = cfg["eval"]
-            model.observe_held_out(
-                buffer.sample_sequences(held["id_batch"], held["n_step"], "eval")
-            )
-        bar.update(1)
-        if step % tr["eval_every"] == 0 or step == args.updates:
-            timing["train_s"] += time.time() - t_train
-            ev = do_eval(step, final=False)
-            bar.set_postfix({k: round(v, 3) for k, v in _summary(ev).items() if v is not None})
-            t_train = time.time()
-        if step % tr["checkpoint_every"] == 0 and step < args.updates:
-            timing["train_s"] += time.time() - t_train
-            save(step)
-            t_train = time.time()
-    timing["train_s"] += time.time() - t_train
-    bar.close()
-    save(step)
+    trainer.train(
+        max(0, args.updates - trainer.step),
+        eval_every=tr["eval_every"],
+        eval_fn=do_eval,
+        checkpoint_every=tr["checkpoint_every"],
+        checkpoint_fn=save,
+        progress=not args.no_progress,
+        desc=args.model,
+    )
+    step, logs = trainer.step, trainer.last_logs
+    timing.update(train_s=trainer.timing["train_s"], eval_s=trainer.timing["eval_s"])
 
     final = evaluate_run(with_graphs=True)
     final["step"] = step

@@ -6,6 +6,7 @@ Pure Python + PyTorch (no ROS imports here; only ``cem_node`` imports rclpy).
   that sees the model only through ``rollout(states [B, Ds], actions [B, H, Da]) -> [B, H, Ds]``;
 * :mod:`fcdl_planner.rewards` — ``ChemicalReward``, ``MagneticReward``, ``make_reward``;
 * :mod:`fcdl_planner.mbrl` — the MBRL loop (``train``, console script ``train``);
+  ``fcdl_planner.model_rollout(model)`` is its planner view of a model (loaded lazily);
 * :mod:`fcdl_planner.config` — YAML config + ``--set`` overrides (``load_config``).
 """
 
@@ -14,6 +15,16 @@ from __future__ import annotations
 from fcdl_planner.cem import CEMConfig, CEMPlanner, PlanResult
 from fcdl_planner.config import ConfigError, load_config
 from fcdl_planner.rewards import ChemicalReward, MagneticReward, make_reward
+
+
+def __getattr__(name: str) -> object:
+    """Lazy ``model_rollout`` (the MBRL loop's adapter; importing the loop is not free)."""
+    if name == "model_rollout":
+        from fcdl_planner.mbrl import model_rollout
+
+        return model_rollout
+    raise AttributeError(f"module 'fcdl_planner' has no attribute {name!r}")
+
 
 __all__ = [
     "CEMConfig",
@@ -24,4 +35,5 @@ __all__ = [
     "PlanResult",
     "load_config",
     "make_reward",
+    "model_rollout",
 ]

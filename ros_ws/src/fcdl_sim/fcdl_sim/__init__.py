@@ -2,7 +2,8 @@
 
 ``import fcdl_sim`` only registers the Gymnasium ids (entry points are strings, so nothing
 heavy is imported here): ``fcdl_sim/Chemical-v0`` and, once ``fcdl_sim.magnetic`` exists,
-``fcdl_sim/Magnetic-v0``.
+``fcdl_sim/Magnetic-v0``. Library calls (docs/api.md): :func:`make`, :func:`make_vec`,
+:func:`factored_spec`, :func:`env_attr` (from :mod:`fcdl_sim.api`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ import importlib.util
 
 from gymnasium.envs.registration import register, registry
 
-__all__ = ["CHEMICAL_ID", "MAGNETIC_ID"]
+from fcdl_sim.api import env_attr, factored_spec, make, make_vec
+
+__all__ = ["CHEMICAL_ID", "MAGNETIC_ID", "env_attr", "factored_spec", "make", "make_vec"]
 
 CHEMICAL_ID = "fcdl_sim/Chemical-v0"
 MAGNETIC_ID = "fcdl_sim/Magnetic-v0"

@@ -6,6 +6,10 @@
 * ``test1/2/3`` (n = 2/4/6 noisy nodes 1..n): root = 0, nodes 1..9 ~ U{0..4} independently;
   target keeps some nodes and shifts the others by +1 mod 5 (:func:`changed_nodes`);
   match set = {0} U {n+1..9}.
+
+Custom noise (``noisy_nodes=`` of the envs) follows the paper's rule for the chosen nodes:
+noisy nodes are never scored, so the match set is every node that is not noisy (the target
+table of the task is unchanged). A choice that leaves no node to score is refused.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from .constants import (
 )
 from .dynamics import NUM_UNIFORMS, transition
 from .mechanisms import Mechanisms
+from .noise import noisy_nodes_mask
 
 _NUM_NOISY = {"train": 0, "test1": 2, "test2": 4, "test3": 6}
 # full_chain: the last node whose target equals its initial colour (hard-coded in the source)
@@ -34,11 +39,21 @@ def default_noisy_nodes(task: str) -> tuple[int, ...]:
     return tuple(range(1, _NUM_NOISY[check_task(task)] + 1))
 
 
-def match_set(task: str) -> np.ndarray:
-    """Bool ``[10]``: nodes that count for reward/success (all for train, {0} U {n+1..9})."""
-    n = _NUM_NOISY[check_task(task)]
-    m = np.ones(NUM_NODES, dtype=bool)
-    m[1 : n + 1] = False
+def match_set(task: str, noisy_nodes: Sequence[int] | np.ndarray | None = None) -> np.ndarray:
+    """Bool ``[10]``: nodes that count for reward/success — every node that is not noisy.
+
+    ``noisy_nodes=None``: the task's own noisy nodes (all nodes for train, {0} U {n+1..9} for
+    test1/2/3). Given noisy nodes (indices or a bool mask ``[10]``): their complement, for any
+    task. Raises ``ValueError`` when every node is noisy (nothing left to score).
+    """
+    task = check_task(task)
+    nodes = default_noisy_nodes(task) if noisy_nodes is None else noisy_nodes
+    m = ~noisy_nodes_mask(nodes)
+    if not m.any():
+        raise ValueError(
+            f"noisy_nodes {sorted(int(i) for i in np.flatnonzero(~m))} leave no node to score "
+            "(the match set would be empty)"
+        )
     return m
 
 

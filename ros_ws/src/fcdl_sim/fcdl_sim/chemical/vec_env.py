@@ -117,7 +117,7 @@ class ChemicalVecEnv:
         nodes = default_noisy_nodes(self.task) if noisy_nodes is None else noisy_nodes
         self.noisy_mask = noisy_nodes_mask(nodes)
         self.noisy_nodes = tuple(int(i) for i in np.flatnonzero(self.noisy_mask))
-        self.match_mask = match_set(self.task)
+        self.match_mask = match_set(self.task, self.noisy_mask)
         self.spec_factored: FactoredSpec = chemical_spec(self.task)
         self.single_observation_space = observation_space(
             len(self.noisy_nodes) > 0, self.noise_scale

@@ -44,7 +44,9 @@ def test_extractor_finds_the_documented_examples() -> None:
     assert "docs/api.md" in (ROOT / "README.md").read_text()  # the README links the page
 
 
-@pytest.mark.parametrize(("doc", "index", "code"), EXAMPLES, ids=[f"{d}#{i}" for d, i, _ in EXAMPLES])
+@pytest.mark.parametrize(
+    ("doc", "index", "code"), EXAMPLES, ids=[f"{d}#{i}" for d, i, _ in EXAMPLES]
+)
 def test_documented_example_runs(doc: str, index: int, code: str, tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)  # an example that writes files writes them here
     out = io.StringIO()

@@ -18,10 +18,9 @@ from .replay import EpisodeReplayBuffer
 
 def make_magnetic_env(task: str, backend: str) -> Any:
     """A Magnetic Gymnasium env (``fcdl_sim/Magnetic-v0``) of ``task`` on ``backend``."""
-    import fcdl_sim  # registers the ids
-    import gymnasium as gym
+    import fcdl_sim
 
-    return gym.make(fcdl_sim.MAGNETIC_ID, task=task, backend=backend)
+    return fcdl_sim.make("magnetic", task=task, backend=backend)
 
 
 def collect_magnetic(

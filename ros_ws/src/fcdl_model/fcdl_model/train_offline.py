@@ -143,9 +143,9 @@ def apply_env_defaults(cfg: dict[str, Any], env: str, model: str) -> dict[str, A
 # ---------------------------------------------------------------------------------- env glue
 def make_env(rule: str, num_envs: int, seed: int) -> Any:
     """The vectorised Chemical training env of one run (mechanisms drawn from ``seed``)."""
-    from fcdl_sim.chemical import ChemicalVecEnv
+    import fcdl_sim
 
-    return ChemicalVecEnv(num_envs, rule=rule, task="train", mechanism_seed=seed)
+    return fcdl_sim.make_vec("chemical", num_envs, rule=rule, task="train", mechanism_seed=seed)
 
 
 def ood_levels() -> dict[str, list[int]]:

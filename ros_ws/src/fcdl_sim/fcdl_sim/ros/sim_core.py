@@ -58,7 +58,7 @@ def make_env(cfg: SimConfig, task: str | None = None) -> gym.Env:
         kwargs["backend"] = cfg.backend
         if cfg.max_steps > 0:
             kwargs["horizon"] = int(cfg.max_steps)
-    return gym.make(ENVS[cfg.env], disable_env_checker=True, **kwargs)
+    return fcdl_sim.make(cfg.env, disable_env_checker=True, **kwargs)
 
 
 class SimCore:
@@ -78,7 +78,7 @@ class SimCore:
     # ----------------------------------------------------------------- properties
     @property
     def spec(self) -> FactoredSpec:
-        return self.env.unwrapped.spec_factored
+        return fcdl_sim.factored_spec(self.env)
 
     @property
     def rule(self) -> str:

@@ -18,7 +18,7 @@ torch.set_num_threads(1)
 TINY = {
     "fcdl": {"feature_dim": 8, "head_dims": [8, 8], "vq_encode_dims": [8], "code_dim": 4,
              "codebook_size": 4, "vq_decode_dims": [8]},
-    "cdl": {"feature_dim": 8, "head_dims": [8, 8], "cmi_every": 2},
+    "cdl": {"feature_dims": [8, 8], "generative_dims": [8, 8], "cmi_every": 2},
     "mlp": {"hidden_dims": [16]},
 }  # fmt: skip
 

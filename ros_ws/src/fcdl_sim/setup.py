@@ -29,6 +29,7 @@ setup(
             "recorder = fcdl_sim.recorder_node:main",
             "echo = fcdl_sim.tools.echo:main",
             "play = fcdl_sim.tools.play:main",
+            "reindex = fcdl_sim.tools.reindex:main",
             "describe_env = fcdl_sim.tools.describe_env:main",
         ],
     },

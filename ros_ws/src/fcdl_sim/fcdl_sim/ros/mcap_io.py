@@ -154,6 +154,8 @@ class RosMcapWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}
+        self.start_ns: int | None = None  # first and last log time (bag metadata)
+        self.end_ns: int | None = None
         self._finished = False
 
     def add_topic(self, topic: str, type_name: str, qos: QosSpec) -> int:
@@ -185,6 +187,16 @@ class RosMcapWriter:
             publish_time=int(publish_time_ns), sequence=seq,
         )  # fmt: skip
         self.counts[topic] = seq + 1
+        t = int(log_time_ns)
+        self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
+        self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
+
+    def flush(self) -> None:
+        """Finish the chunk in progress and hand every byte to the OS (a SIGKILL after this
+        loses nothing written so far; ``sync`` additionally survives a power cut)."""
+        if self._finished:
+            return
+        self._writer.flush()
 
     def finish(self) -> None:
         """Write the summary (statistics, indexes) and close the file (idempotent)."""
@@ -209,11 +221,40 @@ class RecordedMessage:
     qos: list[dict[str, Any]]
 
 
+def mcap_files(path: str | os.PathLike[str]) -> list[Path]:
+    """The MCAP file(s) of ``path``: the file itself, or the files of a rosbag2 bag
+    directory (``metadata.yaml``'s ``relative_file_paths``, else every ``*.mcap`` in it)."""
+    p = Path(path)
+    if not p.is_dir():
+        return [p]
+    meta = p / "metadata.yaml"
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            files = [p / Path(x).name for x in info["relative_file_paths"]]
+            if files and all(f.is_file() for f in files):
+                return files
+        except (yaml.YAMLError, KeyError, TypeError):
+            pass
+    files = sorted(p.glob("*.mcap"))
+    if not files:
+        raise FileNotFoundError(f"{p}: no metadata.yaml and no .mcap file in the directory")
+    return files
+
+
+def mcap_file(path: str | os.PathLike[str]) -> Path:
+    """The single MCAP file of a file path or a one-file bag directory."""
+    files = mcap_files(path)
+    if len(files) != 1:
+        raise ValueError(f"{path}: {len(files)} MCAP files; expected one")
+    return files[0]
+
+
 def iter_raw(
     path: str | os.PathLike[str], topics: list[str] | None = None
 ) -> Iterator[RecordedMessage]:
-    """Messages of an MCAP log in log-time order, undecoded."""
-    with open(path, "rb") as f:
+    """Messages of an MCAP log (a file or a bag directory) in log-time order, undecoded."""
+    with open(mcap_file(path), "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
             yield RecordedMessage(
@@ -232,7 +273,7 @@ def iter_decoded(
     """``(topic, message)`` pairs decoded with mcap_ros2 (no rclpy needed)."""
     from mcap_ros2.decoder import DecoderFactory
 
-    with open(path, "rb") as f:
+    with open(mcap_file(path), "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _schema, channel, _message, decoded in reader.iter_decoded_messages(
             topics=topics, log_time_order=True
@@ -249,7 +290,7 @@ def summarize(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     out: dict[str, Any] = {"counts": {}, "statistics": {}, "qos": {}, "type_hash": {},
                            "schemas": {}, "returns": [], "actions": [], "codes": []}  # fmt: skip
-    with open(path, "rb") as f:
+    with open(mcap_file(path), "rb") as f:
         reader = make_reader(f)
         out["profile"] = reader.get_header().profile
         summary = reader.get_summary()

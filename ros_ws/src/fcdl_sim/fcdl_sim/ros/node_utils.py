@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -40,6 +41,13 @@ def declare(
     naming the parameter on a wrong type or a failed check.
     """
     values: dict[str, Any] = {}
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    unknown = sorted(set(overrides) - set(defaults) - {"use_sim_time"})
+    if unknown:
+        raise ParameterError(
+            f"parameter '{unknown[0]}': unknown parameter of {node.get_name()} "
+            f"(known: {', '.join(sorted(defaults))})"
+        )
     for name, default in defaults.items():
         try:
             node.declare_parameter(name, default)
@@ -89,10 +97,25 @@ def _linger(node: Node, timeout: float = 1.0) -> None:
             pub.wait_for_all_acked(Duration(seconds=timeout))
 
 
+class FatalError(ParameterError):
+    """A fatal condition found while running (e.g. a checkpoint whose spec does not match the
+    live ``/env_spec``): the node stops with exit code 2; the message names the parameter."""
+
+
+def _ignore_signals() -> None:
+    """From here on a repeated SIGINT/SIGTERM must not interrupt finishing files."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError, OSError):  # not the main thread
+            signal.signal(sig, signal.SIG_IGN)
+
+
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Init rclpy, build a node and spin it; exit code 0 on SIGINT/SIGTERM, 2 on a bad
-    parameter. ``make_node`` may raise :class:`ParameterError`. The loop ends when the node
-    sets ``finished``; a node method ``tick()`` is called after every ``spin_once``."""
+    """Init rclpy, build a node and spin it; exit code 0 on SIGINT/SIGTERM (also a second
+    one while closing), 2 on a bad parameter. ``make_node`` or a ``tick()`` may raise
+    :class:`ParameterError`; a callback reports a fatal condition by setting the node's
+    ``fatal`` attribute to a :class:`FatalError` (the loop then ends with exit code 2). The
+    loop ends when the node sets ``finished``; a node method ``tick()`` is called after every
+    ``spin_once``."""
     rclpy.init(args=args if args is not None else sys.argv)
     # rclpy's default signal handlers (SIGINT and SIGTERM) shut the context down; the loop
     # below then ends through ExternalShutdownException or rclpy.ok() turning false.
@@ -105,6 +128,9 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         tick = getattr(node, "tick", None)
         while rclpy.ok() and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.05 if callable(tick) else 0.1)
+            fatal = getattr(node, "fatal", None)
+            if fatal is not None:
+                raise fatal
             if callable(tick):
                 tick()  # outside any callback: may wait on service futures with spin_once
     except ParameterError as exc:
@@ -116,6 +142,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         if rclpy.ok():
             raise
     finally:
+        _ignore_signals()
         if node is not None:
             _linger(node)
             close = getattr(node, "close", None)

@@ -13,7 +13,9 @@ model_node:
     rollout_memo: true       # reuse next states of rows seen by earlier /rollout calls (exact)
     min_lcg_subscribers: 0   # queue /lcg until this many readers matched (recorder: 1)
     queue_depth: 1000        # /state and /action subscription depth
-    online_learning: false   # gradient steps on observed transitions
+    max_request_rows: 4096   # sample-steps (batch_size x horizon) per /predict or /rollout request
+    service_queue_depth: 1000 # requests that may wait per service (rclpy default: 10)
+    online_learning: false   # gradient steps on observed transitions (clean states only)
     batch_size: 32
     learning_rate: 0.0001
     train_every: 1           # one update per this many new transitions

@@ -6,7 +6,15 @@ The model comes from ``checkpoint`` or, without one, is built untrained (``model
 env named by the parameters (``spec_source: params``). Malformed requests get
 ``success = false`` with a message naming the problem; malformed states/actions are logged
 and dropped. Optional online learning (``online_learning``) takes gradient steps on the
-observed transitions and writes periodic atomic checkpoints (``checkpoint_out``).
+observed transitions and writes periodic atomic checkpoints (``checkpoint_out``); it learns
+only from transitions whose two states are clean encodings (exact one-hots, finite values):
+a noisy-sensor reading is skipped and counted (``skipped_noisy`` in the exit line and in a
+throttled log line), never trained on.
+
+Robustness: a checkpoint whose spec differs from the live ``/env_spec`` stops the node with
+exit code 2 naming ``checkpoint``; requests above ``max_request_rows`` sample-steps are
+refused with the limit in the message (and the heap is trimmed after a large one); the
+services' request queues hold ``service_queue_depth`` requests so a burst is answered in full.
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ from fcdl_sim.ros.convert import (
     spec_from_msg,
     state_from_msg,
 )
-from fcdl_sim.ros.node_utils import ParameterError, declare, run_node
+from fcdl_sim.ros.node_utils import FatalError, ParameterError, declare, run_node
 from fcdl_sim.ros.topics import QosSpec
 from fcdl_sim.spec import FactoredSpec
 from rclpy.node import Node
@@ -57,12 +65,16 @@ DEFAULTS = {
     "checkpoint_out": "",
     "queue_depth": 1000,
     "min_lcg_subscribers": 0,
+    "max_request_rows": serve.MAX_ROWS,
+    "service_queue_depth": 1000,
 }
 CHECKS = {
     "model": (lambda v: v in MODEL_NAMES, f"one of {MODEL_NAMES}"),
     "spec_source": (lambda v: v in ("env_spec", "params"), "env_spec or params"),
     "env": (lambda v: v in ("chemical", "magnetic"), "chemical or magnetic"),
-    "device": (lambda v: torch.device(v) is not None, "a torch device such as cpu or cuda:0"),
+    "model_seed": (lambda v: v >= 0, ">= 0"),
+    "task": (lambda v: v in ("train", "test", "test1", "test2", "test3"), "a task name"),
+    "device": (lambda v: device_available(v), "an available torch device (cpu, cuda:0, ...)"),
     "torch_threads": (lambda v: v >= 0, ">= 0 (0: torch default)"),
     "batch_size": (lambda v: v >= 1, ">= 1"),
     "learning_rate": (lambda v: 0.0 < v < 1.0, "in (0, 1)"),
@@ -72,7 +84,44 @@ CHECKS = {
     "checkpoint_every": (lambda v: v >= 0, ">= 0 (0: never)"),
     "queue_depth": (lambda v: v >= 1, ">= 1"),
     "min_lcg_subscribers": (lambda v: v >= 0, ">= 0"),
+    "max_request_rows": (lambda v: 1 <= v <= 1 << 16, "in [1, 65536] sample-steps"),
+    "service_queue_depth": (lambda v: v >= 1, ">= 1"),
 }
+
+
+def device_available(name: str) -> bool:
+    """Whether ``name`` is a torch device this process can use (cuda: present and in range)."""
+    dev = torch.device(name)
+    if dev.type == "cpu":
+        return True
+    if dev.type == "cuda":
+        return torch.cuda.is_available() and (dev.index or 0) < torch.cuda.device_count()
+    if dev.type == "mps":
+        return bool(torch.backends.mps.is_available())
+    return False
+
+
+def clean_state(spec: FactoredSpec, state: np.ndarray) -> bool:
+    """Whether a flat state is a clean encoding: exact one-hots and finite values."""
+    if not np.all(np.isfinite(state)):
+        return False
+    for var, sl in zip(spec.state, spec.state_slices()):
+        block = state[sl]
+        if var.kind == "categorical" and not (
+            np.all((block == 0.0) | (block == 1.0)) and block.sum() == 1.0
+        ):
+            return False
+    return True
+
+
+def trim_heap() -> None:
+    """Return freed heap memory to the system (glibc ``malloc_trim``; no-op elsewhere)."""
+    import contextlib
+    import ctypes
+    import ctypes.util
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim(0)
 
 
 def spec_for_env(env: str, task: str) -> FactoredSpec:
@@ -89,6 +138,20 @@ def spec_for_env(env: str, task: str) -> FactoredSpec:
         return e.unwrapped.spec_factored
     finally:
         e.close()
+
+
+def _check_writable(path: str) -> None:
+    """``ParameterError`` naming ``checkpoint_out`` unless its folder can take a file."""
+    target = Path(path)
+    try:
+        if target.is_dir():
+            raise IsADirectoryError(f"{path!r} is a directory")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        probe = target.parent / f".{target.name}.probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ParameterError(f"parameter 'checkpoint_out': cannot write {path!r}: {exc}") from None
 
 
 def atomic_save(model, path: Path) -> None:
@@ -108,6 +171,16 @@ class ModelNode(Node):
         self.p = p
         if p["online_learning"] and not p["checkpoint_out"] and p["checkpoint_every"] > 0:
             raise ParameterError("parameter 'checkpoint_out': needed when checkpoint_every > 0")
+        if p["online_learning"] and p["checkpoint_out"]:
+            _check_writable(p["checkpoint_out"])
+        if p["env"] == "chemical" and p["task"] == "test":
+            raise ParameterError("parameter 'task': Chemical tasks are train, test1-3")
+        if p["env"] == "magnetic" and p["task"] not in ("train", "test"):
+            raise ParameterError("parameter 'task': Magnetic tasks are train and test")
+        self.fatal: FatalError | None = None
+        self.max_rows = int(p["max_request_rows"])
+        self.skipped_noisy = 0  # transitions not learned from: a state was not clean
+        self._trim_pending = False
         if p["torch_threads"] > 0:
             torch.set_num_threads(int(p["torch_threads"]))
         self.device = torch.device(p["device"])
@@ -140,8 +213,12 @@ class ModelNode(Node):
         self.create_subscription(EnvSpec, "/env_spec", self._on_spec, fq.LATCHED)
         self.create_subscription(FactoredState, "/state", self._on_state, fq.profile(depth))
         self.create_subscription(Action, "/action", self._on_action, fq.profile(depth))
-        self.create_service(Predict, "/predict", self._on_predict)
-        self.create_service(Rollout, "/rollout", self._on_rollout)
+        # a burst of requests waits in these queues (rclpy's default keeps only 10)
+        srv_qos = fq.profile(QosSpec(depth=int(p["service_queue_depth"])))
+        self.create_service(Predict, "/predict", self._on_predict, qos_profile=srv_qos)
+        self.create_service(Rollout, "/rollout", self._on_rollout, qos_profile=srv_qos)
+        self._lcg_started = False
+        self.create_timer(0.5, self._maybe_trim)
         if self.model is None:
             self.get_logger().info("waiting for /env_spec to build an untrained model")
 
@@ -192,13 +269,17 @@ class ModelNode(Node):
             for kind, m in early:
                 (self._on_state if kind == "state" else self._on_action)(m)
         elif self.spec is not None and self.spec.differences(spec):
-            self.get_logger().error(
-                f"env spec does not match the model: {'; '.join(self.spec.differences(spec))}"
+            what = "checkpoint" if self.p["checkpoint"] else "spec_source"
+            self.fatal = FatalError(
+                f"parameter '{what}': the model's spec does not match the live /env_spec: "
+                f"{'; '.join(self.spec.differences(spec))}"
             )
 
     # ----------------------------------------------------------------- services
-    def _reject(self, response, text: str):
+    def _reject(self, response, text: str, size: int = 0):
         self.requests["rejected"] += 1
+        if size > 1 << 20:  # a large request was deserialised: give its memory back after it
+            self._trim_pending = True
         response.success = False
         response.message = text
         return response
@@ -208,10 +289,10 @@ class ModelNode(Node):
             return self._reject(response, "no model yet (waiting for /env_spec)")
         try:
             s, a = serve.parse_predict(self.spec, request.batch_size, request.states,
-                                       request.actions)  # fmt: skip
+                                       request.actions, max_rows=self.max_rows)  # fmt: skip
             ans = serve.predict(self.model, s, a)
         except serve.RequestError as exc:
-            return self._reject(response, str(exc))
+            return self._reject(response, str(exc), len(request.states) + len(request.actions))
         except (RuntimeError, ValueError) as exc:  # model-side failure: keep serving
             return self._reject(response, f"prediction failed: {exc}")
         self.requests["predict"] += 1
@@ -230,10 +311,11 @@ class ModelNode(Node):
         t0 = time.perf_counter()
         try:
             s, a = serve.parse_rollout(self.spec, request.batch_size, request.horizon,
-                                       request.states, request.actions)  # fmt: skip
+                                       request.states, request.actions,
+                                       max_rows=self.max_rows)  # fmt: skip
             ans = serve.rollout(self.model, s, a, return_graphs=bool(request.return_graphs))
         except serve.RequestError as exc:
-            return self._reject(response, str(exc))
+            return self._reject(response, str(exc), len(request.states) + len(request.actions))
         except (RuntimeError, ValueError) as exc:
             return self._reject(response, f"rollout failed: {exc}")
         self.requests["rollout"] += 1
@@ -293,7 +375,16 @@ class ModelNode(Node):
             self.learned.add(key)
             if len(self.learned) > 4096:
                 self.learned = set(sorted(self.learned)[-1024:])
-            self._learn(self.states[key], self.actions[key], self.states[nxt])
+            s, s_next = self.states[key], self.states[nxt]
+            if not (clean_state(self.spec, s) and clean_state(self.spec, s_next)):
+                self.skipped_noisy += 1
+                self.get_logger().info(
+                    f"online learning: skipped {self.skipped_noisy} transitions with a "
+                    "corrupted (noisy-sensor) state",
+                    throttle_duration_sec=5.0,
+                )
+                return
+            self._learn(s, self.actions[key], s_next)
 
     def _maybe_lcg(self, key: tuple[int, int]) -> None:
         if not self.p["publish_lcg"] or key in self.lcg_done:
@@ -325,15 +416,24 @@ class ModelNode(Node):
         self._flush_lcg()
 
     def _flush_lcg(self) -> None:
-        """Publish queued LCGs once ``min_lcg_subscribers`` readers matched (the recorder)."""
-        if self.lcg_pub.get_subscription_count() < int(self.p["min_lcg_subscribers"]):
-            return
+        """Publish queued LCGs once ``min_lcg_subscribers`` readers matched (the recorder).
+
+        The gate holds only the start: a reader that leaves later never stops ``/lcg``."""
+        if not self._lcg_started:
+            if self.lcg_pub.get_subscription_count() < int(self.p["min_lcg_subscribers"]):
+                return
+            self._lcg_started = True
         while self._lcg_queue:
             self.lcg_pub.publish(self._lcg_queue.pop(0))
             self.published += 1
         if self._flush_timer is not None:  # readers are there: no more polling
             self._flush_timer.cancel()
             self._flush_timer = None
+
+    def _maybe_trim(self) -> None:
+        if self._trim_pending:  # runs after the callback: the request has been released
+            self._trim_pending = False
+            trim_heap()
 
     # ----------------------------------------------------------------- online learning
     def _learn(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> None:
@@ -366,7 +466,7 @@ class ModelNode(Node):
             f"[model_node] served {self.requests} "
             f"({1e3 * self.rollout_seconds / max(1, self.requests['rollout']):.1f} ms per "
             f"/rollout in the callback{reused}); published {self.published} LCGs; "
-            f"{self.updates} updates",
+            f"{self.updates} updates, skipped_noisy {self.skipped_noisy}",
             flush=True,
         )
 

@@ -7,6 +7,12 @@ comes back; a call that times out (e.g. the model node died mid-call) is retried
 plan of the latest state. Plans are reproducible: the CEM generator is re-seeded from
 ``(seed, episode, step)`` before every plan, so a retried plan and the in-process
 evaluation (:func:`run_in_process`) pick the same actions.
+
+The ``min_subscribers`` gate only holds the start of a run (so a recorder misses nothing);
+once the first action is out, a reader that goes away (a stopped or killed recorder) is
+logged and control goes on. ``horizon`` and ``num_candidates`` are checked at start against
+the model node's largest possible request, and a request refused for exceeding the running
+model node's ``max_request_rows`` stops this node with exit code 2 naming the parameter.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from fcdl_model.ros.serve import MAX_HORIZON
 from fcdl_msgs.msg import Action as ActionMsg
 from fcdl_msgs.msg import EnvSpec, FactoredState
 from fcdl_msgs.srv import Rollout
@@ -51,8 +58,11 @@ DEFAULTS = {
     "torch_threads": 1,
     "min_subscribers": 1,
 }
+#: The model node's largest configurable request (``max_request_rows`` <= 65,536).
+ROWS_CEILING = 1 << 16
 CHECKS = {
-    "horizon": (lambda v: v >= 1, ">= 1"),
+    "seed": (lambda v: v >= 0, ">= 0"),
+    "horizon": (lambda v: 1 <= v <= MAX_HORIZON, f"in [1, {MAX_HORIZON}] (the model's limit)"),
     "num_candidates": (lambda v: v >= 1, ">= 1"),
     "num_elites": (lambda v: v >= 1, ">= 1 and <= num_candidates"),
     "num_iters": (lambda v: v >= 1, ">= 1"),
@@ -66,6 +76,10 @@ CHECKS = {
 
 class ModelUnavailableError(RuntimeError):
     """The rollout service is absent, timed out or rejected the request."""
+
+
+class RequestLimitError(ModelUnavailableError):
+    """The model node refused a request for exceeding its size limits (not retryable)."""
 
 
 def plan_seed(seed: int, episode: int, step: int) -> int:
@@ -108,6 +122,8 @@ class ServiceRollout:
             raise ModelUnavailableError(f"/rollout timed out after {self.timeout} s")
         resp = future.result()
         self.calls += 1
+        if resp is not None and not resp.success and "exceeds the limit" in resp.message:
+            raise RequestLimitError(resp.message)
         if resp is None or not resp.success:
             raise ModelUnavailableError(
                 f"/rollout rejected the request: {getattr(resp, 'message', '')}"
@@ -173,6 +189,13 @@ def cem_config(p: dict) -> CEMConfig:
             f"parameter 'num_elites': {p['num_elites']} exceeds num_candidates "
             f"{p['num_candidates']}"
         )
+    rows = int(p["num_candidates"]) * int(p["horizon"])
+    if rows > ROWS_CEILING:
+        raise ParameterError(
+            f"parameter 'num_candidates': {p['num_candidates']} candidates x horizon "
+            f"{p['horizon']} = {rows} sample-steps per /rollout exceeds the model node's "
+            f"largest request ({ROWS_CEILING})"
+        )
     return CEMConfig(
         horizon=int(p["horizon"]),
         num_candidates=int(p["num_candidates"]),
@@ -236,6 +259,7 @@ class CemNode(Node):
         self.timeout = float(p["service_timeout"])
         self.wait_log_period = float(p["wait_log_period"])
         self.min_subscribers = int(p["min_subscribers"])
+        self._readers_lost_logged = False
         if p["torch_threads"] > 0:
             torch.set_num_threads(int(p["torch_threads"]))
         self.spec: FactoredSpec | None = None
@@ -300,9 +324,19 @@ class CemNode(Node):
         rec, agent = self.pending, self.agent
         if rec is None or agent is None or time.monotonic() < self._retry_at:
             return
-        if self.action_pub.get_subscription_count() < self.min_subscribers:
-            self._log_wait(f"{self.min_subscribers} /action subscriber(s)", rec)
-            return
+        readers = self.action_pub.get_subscription_count()
+        if readers < self.min_subscribers:
+            if self.plans == 0:  # the gate holds only the start of the run
+                self._log_wait(f"{self.min_subscribers} /action subscriber(s)", rec)
+                return
+            if not self._readers_lost_logged:
+                self._readers_lost_logged = True
+                self.get_logger().warning(
+                    f"/action has {readers} reader(s) < min_subscribers "
+                    f"{self.min_subscribers} (a recorder left?); control goes on"
+                )
+        elif self._readers_lost_logged:
+            self._readers_lost_logged = False
         if not self.client.service_is_ready():
             now = time.monotonic()
             if self.waiting_since is None:
@@ -318,6 +352,11 @@ class CemNode(Node):
             t0 = time.perf_counter()
             act = agent.act(rec)
             self.plan_seconds += time.perf_counter() - t0
+        except RequestLimitError as exc:
+            name = "horizon" if str(exc).startswith("horizon") else "num_candidates"
+            raise ParameterError(
+                f"parameter '{name}': the model node refuses these plans: {exc}"
+            ) from None
         except ModelUnavailableError as exc:
             self.get_logger().warning(
                 f"plan for ({rec.episode}, {rec.step}) failed: {exc}; retrying",

@@ -1,7 +1,9 @@
 # Parameters of the MCAP recorder (fcdl_sim, node name "recorder").
 recorder:
   ros__parameters:
-    output: ""               # .mcap path; empty: runs/record/<UTC time>.mcap
+    output: ""               # bag directory (metadata.yaml + <name>_0.mcap); empty: runs/record/<UTC time>
+    layout: bag              # bag (rosbag2 directory) | file (one .mcap at output)
     topics: ["/env_spec", "/state", "/action", "/lcg"]
     compression: zstd        # zstd | lz4 | none
     queue_depth: 1000        # subscription depth of the streamed topics
+    flush_period: 1.0        # seconds between finished, flushed chunks (a SIGKILL loses at most this)

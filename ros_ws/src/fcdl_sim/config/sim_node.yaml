@@ -14,3 +14,4 @@ sim_node:
     backend: robosuite       # Magnetic only: robosuite (the Panda) | mujoco (same scene, fast)
     min_subscribers: 1       # publish the first state once /state has this many readers
     frame_id: sim
+    service_queue_depth: 1000 # /reset requests that may wait (rclpy default: 10)

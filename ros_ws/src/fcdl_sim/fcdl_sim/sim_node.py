@@ -17,7 +17,8 @@ from rclpy.node import Node
 from fcdl_sim.ros import qos as fq
 from fcdl_sim.ros.convert import MessageError, action_from_msg, spec_to_msg, state_to_msg
 from fcdl_sim.ros.node_utils import ParameterError, declare, run_node
-from fcdl_sim.ros.sim_core import ENVS, SimConfig, SimCore
+from fcdl_sim.ros.sim_core import ENVS, ConfigError, SimConfig, SimCore, validate_config
+from fcdl_sim.ros.topics import QosSpec
 
 DEFAULTS = {
     "env": "chemical",
@@ -33,6 +34,7 @@ DEFAULTS = {
     "backend": "robosuite",  # Magnetic only: robosuite | mujoco
     "min_subscribers": 1,
     "frame_id": "sim",
+    "service_queue_depth": 1000,  # /reset requests that may wait (rclpy's default: 10)
 }
 
 CHECKS = {
@@ -48,6 +50,9 @@ CHECKS = {
     "max_steps": (lambda v: v >= 0, ">= 0 (0: the env's own episode length)"),
     "backend": (lambda v: v in ("robosuite", "mujoco"), "robosuite or mujoco (Magnetic)"),
     "min_subscribers": (lambda v: v >= 0, ">= 0"),
+    "mechanism_seed": (lambda v: v >= 0, ">= 0"),
+    "frame_id": (lambda v: len(v.strip()) > 0, "a non-empty frame name"),
+    "service_queue_depth": (lambda v: v >= 1, ">= 1"),
 }
 
 
@@ -73,11 +78,12 @@ class SimNode(Node):
             backend=p["backend"],
         )
         try:
+            validate_config(self.cfg)
             self.core = SimCore(self.cfg)
-        except (ValueError, OSError) as exc:
-            raise ParameterError(
-                f"parameter 'env'/'task'/'rule': cannot build the env: {exc}"
-            ) from None
+        except ConfigError as exc:
+            raise ParameterError(f"parameter '{exc.field}': {exc}") from None
+        except (ValueError, OSError, KeyError) as exc:  # anything the checks did not foresee
+            raise ParameterError(f"parameter 'env': cannot build the env: {exc}") from None
         self.frame_id = p["frame_id"]
         self.min_subscribers = int(p["min_subscribers"])
         self.finished = False
@@ -86,7 +92,8 @@ class SimNode(Node):
         self.spec_pub = self.create_publisher(EnvSpec, "/env_spec", fq.LATCHED)
         self.state_pub = self.create_publisher(FactoredState, "/state", fq.STREAM)
         self.create_subscription(Action, "/action", self._on_action, fq.STREAM)
-        self.create_service(ResetEnv, "/reset", self._on_reset)
+        srv_qos = fq.profile(QosSpec(depth=int(p["service_queue_depth"])))
+        self.create_service(ResetEnv, "/reset", self._on_reset, qos_profile=srv_qos)
         self._publish_spec()
         self._start_timer = self.create_timer(0.02, self._maybe_start)
         self.get_logger().info(

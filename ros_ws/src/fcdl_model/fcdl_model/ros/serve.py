@@ -4,9 +4,13 @@
 benchmarks) call them directly, so both paths compute bit-identical results. Every rejected
 request raises :class:`RequestError` whose text names the field.
 
-Checks: sizes against the spec and the declared batch size / horizon; finite states (noisy
-one-hots are legitimate: any finite value is accepted); finite actions, categorical action
-blocks exact one-hots (an in-range class), continuous actions within their bounds.
+Checks: sizes against the spec and the declared batch size / horizon, and against the
+request limit ``max_rows`` (sample-steps per request, model_node's ``max_request_rows``);
+finite states of magnitude at most ``MAX_ABS_STATE`` (noisy one-hots are legitimate: any
+moderate value is accepted; larger values overflow the model's float32 arithmetic); finite
+actions, categorical action blocks exact one-hots (an in-range class), continuous actions
+within their bounds. An answer whose numbers are not all finite is refused
+(:class:`RequestError`), never sent.
 """
 
 from __future__ import annotations
@@ -18,21 +22,56 @@ import numpy as np
 import torch
 from fcdl_sim.spec import FactoredSpec
 
-#: Largest number of sample-steps (B x H) one request may carry.
-MAX_ROWS = 1 << 16
+#: Default largest number of sample-steps (B x H) one request may carry: the default-size
+#: FCDL answers it in ~0.5 s on one core (benchmarks/results/request_limit.json), well under
+#: cem_node's 2 s service_timeout, so one request cannot block the model node for long.
+MAX_ROWS = 1 << 12
 MAX_HORIZON = 64
+#: Largest state magnitude accepted: noisy sensors give values of a few hundred at most.
+MAX_ABS_STATE = 1e6
 
 
 class RequestError(ValueError):
     """A malformed request (the message names the problem)."""
 
 
-def _floats(values: Sequence[float] | np.ndarray, field: str) -> np.ndarray:
+class LimitError(RequestError):
+    """A request over the node's size limits (the message names the limit)."""
+
+
+def _floats(
+    values: Sequence[float] | np.ndarray, field: str, max_abs: float | None = None
+) -> np.ndarray:
     arr = np.asarray(values, dtype=np.float32).ravel()
     if not np.all(np.isfinite(arr)):
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise RequestError(f"{field}: non-finite value (NaN/inf) at index {bad}")
+    if max_abs is not None and arr.size and float(np.abs(arr).max()) > max_abs:
+        bad = int(np.flatnonzero(np.abs(arr) > max_abs)[0])
+        raise RequestError(
+            f"{field}: value {float(arr[bad]):.3g} at index {bad} exceeds the magnitude limit "
+            f"{max_abs:g} (overflows the model)"
+        )
     return arr
+
+
+def check_rows(batch_size: int, horizon: int, max_rows: int = MAX_ROWS) -> None:
+    """Raise :class:`LimitError` when ``batch_size`` / ``horizon`` exceed the limits."""
+    B, H = int(batch_size), int(horizon)
+    if H > MAX_HORIZON:
+        raise LimitError(f"horizon: {H} exceeds the limit {MAX_HORIZON}")
+    rows = B * H
+    if rows > max_rows:
+        raise LimitError(
+            f"batch_size x horizon = {B} x {H} = {rows} exceeds the limit of {max_rows} "
+            "sample-steps per request (model_node max_request_rows)"
+        )
+
+
+def check_finite_answer(values: np.ndarray, what: str) -> None:
+    """Raise :class:`RequestError` when a computed answer holds NaN/inf."""
+    if not np.all(np.isfinite(values)):
+        raise RequestError(f"{what}: the model produced non-finite values for these inputs")
 
 
 def check_actions(spec: FactoredSpec, actions: np.ndarray, field: str = "actions") -> None:
@@ -54,19 +93,24 @@ def check_actions(spec: FactoredSpec, actions: np.ndarray, field: str = "actions
 
 
 def parse_predict(
-    spec: FactoredSpec, batch_size: int, states: Sequence[float], actions: Sequence[float]
+    spec: FactoredSpec,
+    batch_size: int,
+    states: Sequence[float],
+    actions: Sequence[float],
+    max_rows: int = MAX_ROWS,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Validated ``states [B, Ds]``, ``actions [B, Da]`` of a Predict request."""
     B, Ds, Da = int(batch_size), spec.state_width, spec.action_width
-    if B < 1 or B > MAX_ROWS:
-        raise RequestError(f"batch_size: {B} not in [1, {MAX_ROWS}]")
+    if B < 1:
+        raise RequestError(f"batch_size: {B} must be >= 1")
+    check_rows(B, 1, max_rows)
     if len(states) != B * Ds:
         raise RequestError(f"states: {len(states)} floats, expected batch_size x {Ds} = {B * Ds}")
     if len(actions) != B * Da:
         raise RequestError(
             f"actions: {len(actions)} floats, expected batch_size x {Da} = {B * Da}"
         )
-    s = _floats(states, "states").reshape(B, Ds)
+    s = _floats(states, "states", MAX_ABS_STATE).reshape(B, Ds)
     a = _floats(actions, "actions").reshape(B, Da)
     check_actions(spec, a)
     return torch.from_numpy(s.copy()), torch.from_numpy(a.copy())
@@ -78,15 +122,15 @@ def parse_rollout(
     horizon: int,
     states: Sequence[float],
     actions: Sequence[float],
+    max_rows: int = MAX_ROWS,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Validated ``states [1|B, Ds]``, ``actions [B, H, Da]`` of a Rollout request."""
     B, H, Ds, Da = int(batch_size), int(horizon), spec.state_width, spec.action_width
     if B < 1:
         raise RequestError(f"batch_size: {B} must be >= 1")
-    if H < 1 or H > MAX_HORIZON:
-        raise RequestError(f"horizon: {H} not in [1, {MAX_HORIZON}]")
-    if B * H > MAX_ROWS:
-        raise RequestError(f"batch_size x horizon = {B * H} exceeds {MAX_ROWS}")
+    if H < 1:
+        raise RequestError(f"horizon: {H} must be >= 1")
+    check_rows(B, H, max_rows)
     if len(states) not in (Ds, B * Ds):
         raise RequestError(
             f"states: {len(states)} floats, expected {Ds} (one shared state) or "
@@ -96,7 +140,7 @@ def parse_rollout(
         raise RequestError(
             f"actions: {len(actions)} floats, expected batch_size x horizon x {Da} = {B * H * Da}"
         )
-    s = _floats(states, "states").reshape(-1, Ds)
+    s = _floats(states, "states", MAX_ABS_STATE).reshape(-1, Ds)
     a = _floats(actions, "actions").reshape(B, H, Da)
     check_actions(spec, a)
     return torch.from_numpy(s.copy()), torch.from_numpy(a.copy())
@@ -133,6 +177,7 @@ def predict(model, states: torch.Tensor, actions: torch.Tensor) -> PredictAnswer
     dev = model.device
     pred = model.predict(states.to(dev), actions.to(dev))
     params = pred.flat_params().detach().cpu().numpy().astype(np.float32)
+    check_finite_answer(params, "params")
     B = states.shape[0]
     adj = pred.adjacency
     if adj is None:
@@ -153,6 +198,7 @@ def rollout(
     dev = model.device
     res = model.rollout(states.to(dev), actions.to(dev), return_graphs=return_graphs)
     out = res.states.detach().cpu().numpy().astype(np.float32).ravel()
+    check_finite_answer(out, "states")
     if not return_graphs:
         return RolloutAnswer(out, np.zeros(0, np.int32), np.zeros(0, bool))
     B, H = actions.shape[:2]

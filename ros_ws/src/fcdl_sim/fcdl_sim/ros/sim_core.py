@@ -38,6 +38,55 @@ class SimConfig:
     backend: str = "robosuite"  # Magnetic: robosuite (the Panda) or mujoco (same scene, fast)
 
 
+class ConfigError(ValueError):
+    """An invalid :class:`SimConfig` field; ``field`` names it (the node parameter)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+CHEMICAL_TASKS = ("train", "test1", "test2", "test3")
+MAGNETIC_TASKS = ("train", "test")
+
+
+def validate_config(cfg: SimConfig) -> None:
+    """Raise :class:`ConfigError` naming the first invalid field (checked before building)."""
+    if cfg.env not in ENVS:
+        raise ConfigError("env", f"unknown environment {cfg.env!r} (known: {sorted(ENVS)})")
+    if cfg.env == "chemical":
+        from fcdl_sim.chemical.constants import NUM_NODES
+
+        if cfg.task not in CHEMICAL_TASKS:
+            raise ConfigError("task", f"Chemical task {cfg.task!r} not in {CHEMICAL_TASKS}")
+        if cfg.rule not in ("full_fork", "full_chain"):
+            raise ConfigError("rule", f"Chemical rule {cfg.rule!r}: full_fork or full_chain")
+        bad = [i for i in cfg.noisy_nodes if not 0 <= int(i) < NUM_NODES]
+        if bad:
+            raise ConfigError("noisy_nodes", f"node indices {bad} outside 0..{NUM_NODES - 1}")
+        if cfg.mechanisms:
+            _check_mechanisms(cfg.mechanisms)
+    else:
+        if cfg.task not in MAGNETIC_TASKS:
+            raise ConfigError("task", f"Magnetic task {cfg.task!r} not in {MAGNETIC_TASKS}")
+        if cfg.noisy_nodes:
+            raise ConfigError("noisy_nodes", "Magnetic has no noisy sensor (use [-1])")
+        if cfg.mechanisms:
+            raise ConfigError("mechanisms", "Chemical only (Magnetic has no mechanisms)")
+
+
+def _check_mechanisms(path: str) -> None:
+    """A saved mechanisms file loads (``Mechanisms.load``) and has the Chemical shapes."""
+    from fcdl_sim.chemical.mechanisms import Mechanisms
+
+    try:
+        Mechanisms.load(path)
+    except KeyError as exc:
+        raise ConfigError("mechanisms", f"{path!r} lacks the array {exc}") from None
+    except (OSError, ValueError, EOFError) as exc:
+        raise ConfigError("mechanisms", f"cannot load {path!r}: {exc}") from None
+
+
 def make_env(cfg: SimConfig, task: str | None = None) -> gym.Env:
     """Build the Gymnasium env of a config (``task`` overrides ``cfg.task``)."""
     if cfg.env not in ENVS:

@@ -94,3 +94,21 @@ def test_online_learning_writes_checkpoints(graph: Graph, tiny_checkpoint: Path,
     trained, base = load_model(out), load_model(tiny_checkpoint)
     diff = [not torch.equal(a, b) for a, b in zip(trained.parameters(), base.parameters())]
     assert any(diff)
+
+
+def test_online_learning_skips_noisy_states(graph: Graph, tiny_checkpoint: Path, tmp_path):
+    out = tmp_path / "noisy" / "model.pt"
+    params = {"checkpoint": str(tiny_checkpoint), "online_learning": True, "warmup": 1,
+              "batch_size": 4, "checkpoint_out": str(out)}  # fmt: skip
+    graph.start("model_node", params)
+    graph.start("cem_node", {"min_subscribers": 2, "num_iters": 1})
+    sim = graph.start("sim_node", {"task": "test1", "max_episodes": 1, "min_subscribers": 2})
+    try:
+        sim.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail("episode did not finish\n" + graph.dump())
+    assert graph.stop("cem_node") == 0
+    assert graph.stop("model_node") == 0, graph.log("model_node")
+    # test1 corrupts nodes 1-2 in every observation: all 25 transitions skipped, none learned
+    assert "0 updates, skipped_noisy 25" in graph.log("model_node"), graph.log("model_node")
+    assert "corrupted (noisy-sensor) state" in graph.log("model_node")

@@ -32,6 +32,7 @@ from fcdl_sim.ros.convert import (
     MessageError,
     action_from_msg,
     as_array,
+    is_clean_state,
     lcg_to_msg,
     spec_from_msg,
     state_from_msg,
@@ -99,19 +100,6 @@ def device_available(name: str) -> bool:
     if dev.type == "mps":
         return bool(torch.backends.mps.is_available())
     return False
-
-
-def clean_state(spec: FactoredSpec, state: np.ndarray) -> bool:
-    """Whether a flat state is a clean encoding: exact one-hots and finite values."""
-    if not np.all(np.isfinite(state)):
-        return False
-    for var, sl in zip(spec.state, spec.state_slices()):
-        block = state[sl]
-        if var.kind == "categorical" and not (
-            np.all((block == 0.0) | (block == 1.0)) and block.sum() == 1.0
-        ):
-            return False
-    return True
 
 
 def trim_heap() -> None:
@@ -376,7 +364,7 @@ class ModelNode(Node):
             if len(self.learned) > 4096:
                 self.learned = set(sorted(self.learned)[-1024:])
             s, s_next = self.states[key], self.states[nxt]
-            if not (clean_state(self.spec, s) and clean_state(self.spec, s_next)):
+            if not (is_clean_state(self.spec, s) and is_clean_state(self.spec, s_next)):
                 self.skipped_noisy += 1
                 self.get_logger().info(
                     f"online learning: skipped {self.skipped_noisy} transitions with a "

@@ -265,3 +265,18 @@ def lcg_adjacency(msg: object) -> np.ndarray:
     n = len(msg.output_names)  # type: ignore[attr-defined]
     cols = len(msg.input_names)  # type: ignore[attr-defined]
     return np.asarray(list(msg.adjacency), dtype=bool).reshape(n, cols)  # type: ignore[attr-defined]
+
+
+def is_clean_state(spec: FactoredSpec, state: np.ndarray) -> bool:
+    """Whether a flat state is a clean encoding: every categorical block an exact one-hot,
+    every value finite (a noisy-sensor reading is not: online learning skips it)."""
+    state = np.asarray(state)
+    if state.shape != (spec.state_width,) or not np.all(np.isfinite(state)):
+        return False
+    for var, sl in zip(spec.state, spec.state_slices()):
+        block = state[sl]
+        if var.kind == "categorical" and not (
+            np.all((block == 0.0) | (block == 1.0)) and block.sum() == 1.0
+        ):
+            return False
+    return True

@@ -41,7 +41,9 @@ def main() -> int:
                     g.stop(key)
             finally:
                 g.close()
-        shutil.copy(tmp / "run.mcap", MCAP)
+        from fcdl_sim.ros.mcap_io import mcap_file
+
+        shutil.copy(mcap_file(tmp / "run.mcap"), MCAP)  # the bag's one MCAP file
     print(f"wrote {CHECKPOINT} ({CHECKPOINT.stat().st_size} B), {MCAP} ({MCAP.stat().st_size} B)")
     return 0
 

@@ -1,7 +1,8 @@
 """Launch the whole fcdl graph on a real ROS 2 install.
 
 ``ros2 launch fcdl_planner closed_loop.launch.py episodes:=3 checkpoint:=/path/ckpt.pt
-record:=run.mcap`` (``record:=''`` disables recording; also ``env:=``, ``task:=``).
+record:=run`` (the bag directory, refused if it exists and is not empty; ``record:=''``
+disables recording; also ``env:=``, ``task:=``).
 """
 
 import os
@@ -79,7 +80,7 @@ def generate_launch_description():
         [
             DeclareLaunchArgument("episodes", default_value="3"),
             DeclareLaunchArgument("checkpoint", default_value=""),
-            DeclareLaunchArgument("record", default_value="run.mcap"),
+            DeclareLaunchArgument("record", default_value="run"),
             DeclareLaunchArgument("env", default_value="chemical"),
             DeclareLaunchArgument("task", default_value="train"),
             OpaqueFunction(function=_nodes),

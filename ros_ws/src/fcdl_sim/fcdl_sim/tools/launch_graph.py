@@ -1,6 +1,6 @@
 """Start the fcdl node graph as processes (no ``ros2 launch`` needed) and stop it cleanly.
 
-``python -m fcdl_sim.tools.launch_graph --episodes 3 --checkpoint ckpt.pt --record run.mcap``
+``python -m fcdl_sim.tools.launch_graph --episodes 3 --checkpoint ckpt.pt --record runs/run``
 starts recorder, model_node, cem_node and sim_node (in that order: the simulator publishes
 its first state once all consumers subscribed), waits until the simulator has run its
 episodes, then stops the others with SIGINT (the recorder last, so the MCAP holds every
@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="launch_graph", description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=3, help="sim max_episodes (0: forever)")
     ap.add_argument("--checkpoint", default="", help="model checkpoint (empty: untrained)")
-    ap.add_argument("--record", default="", help="MCAP path (empty: runs/record/<time>.mcap)")
+    ap.add_argument("--record", default="",
+                    help="bag directory to record to (empty: runs/record/<time>)")  # fmt: skip
     ap.add_argument("--no-record", action="store_true", help="do not start the recorder")
     ap.add_argument("--log-dir", default="", help="process logs (default: next to the MCAP)")
     ap.add_argument("--sim", nargs="*", metavar="K=V", help="sim_node parameter overrides")
@@ -137,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-    record = Path(args.record or f"runs/record/{stamp}.mcap")
+    record = Path(args.record or f"runs/record/{stamp}")
     log_dir = (
         Path(args.log_dir)
         if args.log_dir

@@ -95,6 +95,8 @@ def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp
     assert got <= ref_keys  # nothing invented
     lost = [m for m in reference if m.log_time <= kill_ns and _key(m) not in got]
     oldest_lost_age = max((kill_ns - m.log_time for m in lost), default=0) / 1e9
+    print(f"killed bag: {in_file} of {len(reference)} reference messages; {len(lost)} received "
+          f"before the kill lost, the oldest {oldest_lost_age:.2f} s before it")  # fmt: skip
     assert oldest_lost_age <= FLUSH_PERIOD + SLACK_S, (len(lost), oldest_lost_age)
 
 

@@ -406,6 +406,7 @@ class MBRLLoop:
     ) -> None:
         from fcdl_model import build_model
         from fcdl_model.runtime import keep_freed_memory, thread_layout
+        from fcdl_model.trainer import Trainer
 
         keep_freed_memory()
         run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
@@ -453,13 +454,21 @@ class MBRLLoop:
         self.wall0 = 0.0
         self.last_model_eval: dict[str, Any] | None = None
         self.recent: list[float] = []
-        self.params = self.model.trainable_parameters()
         self.opt = self.model.make_optimizer()  # model.config.lr; None without parameters
         if ckpt is not None:
             self._restore(ckpt)
         else:
             self.buffer = self._new_buffer()
             self.files.start()
+        self.trainer = Trainer(  # the project's one update (fcdl_model.trainer)
+            self.model,
+            self.buffer,
+            batch_size=cfg["model"]["batch_size"],
+            n_step=cfg["model"]["n_step"],
+            held_out_batch_size=self.tr_cfg["eval_batch_size"],
+            optimizer=self.opt,
+        )
+        self.trainer.step = self.updates
 
     # ------------------------------------------------------------------ state
     def _new_buffer(self) -> Any:
@@ -509,9 +518,10 @@ class MBRLLoop:
         return env_a, flat_a, bool(res.explored)
 
     def update(self) -> list[dict[str, float]]:
-        """The gradient updates of one loop step (``train.updates_per_step`` batches of
-        sequences from the train split); the logs of each."""
-        model, cfg, buffer = self.model, self.cfg, self.buffer
+        """The gradient updates of one loop step (``train.updates_per_step`` calls of
+        :meth:`fcdl_model.trainer.Trainer.update`: a batch of train-split sequences, loss,
+        clip, Adam; CDL's held-out batch when due); the logs of each."""
+        model, buffer = self.model, self.buffer
         if self.updates == 0 and getattr(model, "normalizing", False):
             # scale the continuous variables from the warm-up data (once; restored with the
             # weights on --resume)
@@ -519,24 +529,8 @@ class MBRLLoop:
             fit = buffer.sample_transitions(20_000, False, "train", rng)
             model.fit_normalization(fit.state, fit.action, fit.next_state)
         model.train()
-        logs_out = []
-        for _ in range(self.tr_cfg["updates_per_step"]):
-            batch = buffer.sample_sequences(
-                cfg["model"]["batch_size"], cfg["model"]["n_step"], "train"
-            )
-            loss, logs = model.loss(batch)
-            self.opt.zero_grad(set_to_none=True)
-            loss.backward()
-            gn = torch.nn.utils.clip_grad_norm_(self.params, model.config.grad_clip_norm)
-            self.opt.step()
-            self.updates += 1
-            if model.held_out_every and self.updates % model.held_out_every == 0:
-                model.observe_held_out(  # CDL's CMI update on held-out sequences
-                    buffer.sample_sequences(
-                        self.tr_cfg["eval_batch_size"], cfg["model"]["n_step"], "eval"
-                    )
-                )
-            logs_out.append({**logs, "loss": float(loss.detach()), "grad_norm": float(gn)})
+        logs_out = [dict(self.trainer.update()) for _ in range(self.tr_cfg["updates_per_step"])]
+        self.updates = self.trainer.step
         return logs_out
 
     def evaluate(self) -> dict[str, dict[str, float]]:

@@ -34,5 +34,7 @@ run --rules full_chain --methods mlp,oracle --seeds 1-3
 run --rules full_chain --methods fcdl,ncd --seeds 4-5
 # 3. fairness ablation: FCDL and NCD without the causal-order prior
 run --rules full_fork --methods fcdl_free,ncd_free --seeds 1-3
-# 4. CDL (both rules)
-run --rules full_fork,full_chain --methods cdl --seeds 1-3
+# 4. the rewritten baselines (CDL's own networks, GRADER's GRU, NPS) and Modular: from a commit
+#    that has them (any commit whose tests/unit/test_numerics_pin.py passes unchanged computes
+#    the same FCDL numbers)
+run --rules full_fork,full_chain --methods cdl,grader,nps,modular --seeds 1-3

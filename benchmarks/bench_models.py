@@ -23,6 +23,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
 for _pkg in ("fcdl_sim", "fcdl_model"):
     sys.path.insert(0, str(ROOT / "ros_ws" / "src" / _pkg))
 
@@ -107,6 +108,9 @@ def main() -> None:
         from fcdl_model.runtime import keep_freed_memory
 
         keep_freed_memory()
+    from reference import reference
+
+    ref_before = reference()
     by_threads: dict[str, dict] = {}
     loads = {}
     for threads in [int(t) for t in args.threads.split(",")]:
@@ -144,6 +148,8 @@ def main() -> None:
         "anchors_authors_code": ANCHORS,
         "targets": TARGETS,
         "by_threads": by_threads,
+        "reference_before": ref_before,
+        "reference_after": reference(),
     }
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

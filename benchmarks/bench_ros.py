@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
 for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
     sys.path.insert(0, str(ROOT / "ros_ws" / "src" / pkg))
 
@@ -217,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
     keep_freed_memory()  # as in the nodes (model_node, cem_node), for the in-process numbers
 
     load0 = os.getloadavg()
+    from reference import reference
+
+    ref_before = reference()
     results: dict = {"closed_loop": {}}
     tmp = Path(args.work_dir)
     tmp.mkdir(parents=True, exist_ok=True)
@@ -247,8 +251,8 @@ def main(argv: list[str] | None = None) -> int:
             for name in ("fcdl_default", "fcdl_tiny")
         }
     results["target_hz"] = 20.0
-    results["meets_target"] = {
-        k: v["ros"]["hz"] >= 20.0 for k, v in results["closed_loop"].items()
+    results["meets_target"] = {  # issue 17: >= 30 Hz over ROS with the default FCDL
+        k: v["ros"]["hz"] >= 30.0 for k, v in results["closed_loop"].items()
     }
     results["setup"] = {
         "env": "chemical full_fork train",
@@ -263,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         "loadavg_after": [round(x, 2) for x in os.getloadavg()],
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }  # fmt: skip
+    results["reference_before"], results["reference_after"] = ref_before, reference()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps(results, indent=2))

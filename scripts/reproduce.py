@@ -25,10 +25,8 @@ without a paper value are "—".
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +38,8 @@ for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
 
 import numpy as np  # noqa: E402
 from fcdl_planner.config import ConfigError, load_config  # noqa: E402
-from fcdl_planner.mbrl import RunFiles, flatten_eval, train  # noqa: E402
-from fcdl_planner.records import export_record  # noqa: E402
+from fcdl_planner.mbrl import RunFiles, flatten_eval  # noqa: E402
+from fcdl_planner.sweep import execute as run_sweep  # noqa: E402
 
 # Paper values from docs/paper_numbers.md (ICLR-2024 submission version of the paper, read by a
 # teammate; its std assignment is partly uncertain, see that file). The issue text quotes the
@@ -160,50 +158,6 @@ LEVELS = (("n2", "test1"), ("n4", "test2"), ("n6", "test3"))
 
 def run_dir(root: Path, rule: str, method: str, seed: int, steps: int) -> Path:
     return root / rule / method / f"s{seed}_steps{steps}"
-
-
-def _lock(out: Path) -> Path | None:
-    """Take ``out/.lock`` (holds the pid); None when another live process holds it."""
-    out.mkdir(parents=True, exist_ok=True)
-    lock = out / ".lock"
-    if lock.exists():
-        try:
-            os.kill(int(lock.read_text().strip() or 0), 0)
-            return None  # holder alive
-        except (ProcessLookupError, ValueError):
-            lock.unlink(missing_ok=True)  # stale
-        except PermissionError:
-            return None
-    try:
-        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-    except FileExistsError:
-        return None
-    os.write(fd, str(os.getpid()).encode())
-    os.close(fd)
-    return lock
-
-
-def run_one(cfg: dict[str, Any], out: Path) -> str:
-    """Run, resume or skip one configuration; returns what happened."""
-    done = out / "done.json"
-    if done.exists() and json.loads(done.read_text())["step"] >= cfg["train"]["total_steps"]:
-        return "skipped (finished)"
-    lock = _lock(out)
-    if lock is None:
-        return "skipped (another process is running it)"
-    try:
-        resume = (out / "checkpoint.json").exists()
-        if done.exists():
-            done.unlink()
-        if (out / "config.yaml").exists() and not resume:
-            # started but no checkpoint yet: restart from scratch
-            for name in ("config.yaml", "metrics.jsonl", "train.csv", "eval.csv"):
-                (out / name).unlink(missing_ok=True)
-        t0 = time.time()
-        train(cfg, out, resume=resume)
-        return f"{'resumed' if resume else 'ran'} in {time.time() - t0:.0f} s"
-    finally:
-        lock.unlink(missing_ok=True)
 
 
 def collect(out: Path) -> dict[str, Any] | None:
@@ -368,43 +322,16 @@ def plot_comparison(root: Path, runs: dict[tuple[str, str], list[Path]], path: P
     plt.close(fig)
 
 
-def _job(cfg: dict[str, Any], out: Path, method: str, records: Path | None) -> str:
-    """Run one configuration (:func:`run_one`), then export its record once it has finished."""
-    msg = run_one(cfg, out)
-    if records is not None and (out / "done.json").exists():
-        msg += f"; record {export_record(out, records, method)}"
-    return msg
-
-
-def _nice(niceness: int) -> None:
-    if niceness:
-        os.nice(niceness)
-
-
 def execute(jobs: list[tuple[str, dict[str, Any], Path, str]], workers: int, niceness: int,
-            records: Path | None) -> None:  # fmt: skip
-    """Run ``(label, cfg, out, method)`` jobs: in this process (``workers`` = 1) or in a pool
-    of ``workers`` fresh processes (one per run, ``nice``-d by ``niceness``)."""
-    if workers <= 1:
-        _nice(niceness)
-        for label, cfg, out, method in jobs:
-            print(f"[{label}] {_job(cfg, out, method, records)}", flush=True)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_nice, initargs=(niceness,), max_tasks_per_child=1
-    ) as pool:
-        futures = {
-            pool.submit(_job, cfg, out, method, records): label for label, cfg, out, method in jobs
-        }
-        for fut in as_completed(futures):
-            try:
-                print(f"[{futures[fut]}] {fut.result()}", flush=True)
-            except Exception as exc:  # noqa: BLE001 - report and go on with the other runs
-                print(f"[{futures[fut]}] failed: {exc!r}", flush=True)
+            records: Path | None, backend: str = "local", address: str | None = None,
+            retries: int = 3) -> int:  # fmt: skip
+    """Run ``(label, cfg, out, method)`` jobs on ``backend`` (``fcdl_planner.sweep``): local
+    (in this process, or ``workers`` fresh processes) or Ray; returns the number that failed."""
+    outcomes = run_sweep(jobs, backend, workers, niceness, records, address, retries)
+    failed = [o for o in outcomes if o.status == "failed"]
+    for o in failed:
+        print(f"[reproduce] {o.label} {o.message}", file=sys.stderr, flush=True)
+    return len(failed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -422,7 +349,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--finished-only", action="store_true", help="tabulate finished runs only (done.json)"
     )
-    p.add_argument("--jobs", type=int, default=1, help="runs side by side (fresh processes)")
+    p.add_argument(
+        "--jobs", type=int, default=1,
+        help="runs side by side (fresh processes; with --backend ray and no --address, the "
+        "CPUs of the local Ray)",
+    )  # fmt: skip
+    p.add_argument(
+        "--backend", choices=("local", "ray"), default="local",
+        help="local: this machine's processes; ray: one Ray task per run (docs/training.md)",
+    )  # fmt: skip
+    p.add_argument(
+        "--address", default=None,
+        help="with --backend ray: join this Ray cluster (e.g. 10.0.0.1:6379 or auto); "
+        "default: start a local Ray for the sweep",
+    )  # fmt: skip
+    p.add_argument(
+        "--retries", type=int, default=3,
+        help="with --backend ray: retries of a run whose worker process or node died",
+    )  # fmt: skip
     p.add_argument("--nice", type=int, default=10, help="niceness of the runs (0: none)")
     p.add_argument(
         "--records",
@@ -430,6 +374,10 @@ def main(argv: list[str] | None = None) -> int:
         help="write each finished run's compact record under this folder (e.g. results)",
     )
     args = p.parse_args(argv)
+    if args.address and args.backend != "ray":
+        p.error("--address needs --backend ray")
+    if args.retries < 0:
+        p.error("--retries: must be >= 0")
     methods = [m for m in args.methods.split(",") if m]
     rules = [r for r in args.rules.split(",") if r]
     if "-" in args.seeds:
@@ -465,17 +413,19 @@ def main(argv: list[str] | None = None) -> int:
                     return 2
                 # the variant's keys win over a --set model.config={...} (which replaces it)
                 cfg["model"]["config"] = {**cfg["model"]["config"], **mcfg}
-                if args.jobs > 1:
-                    cfg["train"]["progress"] = False  # one bar per run would interleave
                 jobs.append((f"{rule} {method} s{seed}", cfg, out, method))
+    failed = 0
     if jobs:
+        where = f"Ray at {args.address}" if args.address else f"{args.jobs} side by side"
         print(
-            f"[reproduce] {len(jobs)} runs, {args.jobs} side by side, torch threads per run "
-            f"{jobs[0][1]['torch_threads'] or 'default'}, nice {args.nice}; "
-            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}",
+            f"[reproduce] {len(jobs)} runs, backend {args.backend}, {where}, torch threads per "
+            f"run {jobs[0][1]['torch_threads'] or 'default'}, nice {args.nice}; "
+            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; logs: <run dir>/run.log",
             flush=True,
         )
-        execute(jobs, args.jobs, args.nice, records)
+        failed = execute(
+            jobs, args.jobs, args.nice, records, args.backend, args.address, args.retries
+        )
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for key, dirs in runs.items():
         for d in dirs:
@@ -505,6 +455,9 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(text)
     if results:
         plot_comparison(root, runs, root / "comparison.png")
+    if failed:
+        print(f"[reproduce] {failed} run(s) failed (see above)", file=sys.stderr)
+        return 1
     return 0
 
 

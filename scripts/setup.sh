@@ -4,6 +4,7 @@
 # finishes in seconds (it compares content hashes with stamps under .venv/ and ros_ws/).
 #
 # With /opt/ros/jazzy present, that ROS is used (sourced) instead of the PyPI ROS wheels.
+# The optional Ray backend (requirements-ray.txt) is installed too; FCDL_RAY=0 leaves it out.
 # Usage: bash scripts/setup.sh            (from anywhere)
 #        FCDL_PYTHON=python3.12 bash scripts/setup.sh   (choose the interpreter)
 set -euo pipefail
@@ -36,6 +37,10 @@ else
   PY="${FCDL_PYTHON:-python3.11}"
   VENV_ARGS=()
   REQ_FILES=(requirements.txt requirements-ros.txt)
+fi
+# the optional Ray backend of scripts/reproduce.py (FCDL_RAY=0: skip it)
+if [ "${FCDL_RAY:-1}" != "0" ]; then
+  REQ_FILES+=(requirements-ray.txt)
 fi
 if [ ! -x "$VENV/bin/python" ]; then
   command -v "$PY" >/dev/null || { echo "setup: interpreter $PY not found" >&2; exit 1; }

@@ -178,13 +178,17 @@ def record_path(root: str | Path, env: str, rule: str, method: str, seed: int) -
     return Path(root).joinpath(*parts, method, f"seed{seed}", "record.json")
 
 
-def export_record(run_dir: str | Path, root: str | Path, method: str | None = None) -> Path:
-    """Write the record of a finished run under ``root``; returns its path."""
-    rec = build_record(run_dir, method)
+def write_record(rec: Mapping[str, Any], root: str | Path) -> Path:
+    """File a record (from :func:`build_record`) at its place under ``root``; returns the path."""
     path = record_path(root, rec["env"], rec["rule"], rec["method"], rec["seed"])
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_json(path, rec)
     return path
+
+
+def export_record(run_dir: str | Path, root: str | Path, method: str | None = None) -> Path:
+    """Write the record of a finished run under ``root``; returns its path."""
+    return write_record(build_record(run_dir, method), root)
 
 
 def load_records(root: str | Path) -> list[dict[str, Any]]:

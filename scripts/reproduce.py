@@ -328,9 +328,9 @@ def execute(jobs: list[tuple[str, dict[str, Any], Path, str]], workers: int, nic
     """Run ``(label, cfg, out, method)`` jobs on ``backend`` (``fcdl_planner.sweep``): local
     (in this process, or ``workers`` fresh processes) or Ray; returns the number that failed."""
     outcomes = run_sweep(jobs, backend, workers, niceness, records, address, retries)
-    failed = [o for o in outcomes if o.status == "failed"]
-    for o in failed:
-        print(f"[reproduce] {o.label} {o.message}", file=sys.stderr, flush=True)
+    failed = [o.label for o in outcomes if o.status == "failed"]
+    if failed:
+        print(f"[reproduce] failed (errors above): {', '.join(failed)}", file=sys.stderr)
     return len(failed)
 
 
@@ -456,7 +456,6 @@ def main(argv: list[str] | None = None) -> int:
     if results:
         plot_comparison(root, runs, root / "comparison.png")
     if failed:
-        print(f"[reproduce] {failed} run(s) failed (see above)", file=sys.stderr)
         return 1
     return 0
 

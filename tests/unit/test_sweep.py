@@ -1,0 +1,131 @@
+"""Sweep execution without Ray: run locks (stale, live, a retried task's own), the run log's
+step lines, record-based skipping, the local backend's records and its error reports."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from fcdl_planner.config import load_config
+from fcdl_planner.sweep import (
+    ATTEMPTS_FILE,
+    LOG_FILE,
+    LineLog,
+    covered,
+    execute,
+    record_covers,
+    record_numbers,
+    take_lock,
+)
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[2]
+
+TINY = [
+    "model.name=mlp",
+    "model.config={hidden_dims: [16, 16]}",
+    "model.batch_size=16",
+    "env.num_envs=2",
+    "env.num_test_envs=2",
+    "env.test_tasks=[test1]",
+    "train.total_steps=50",
+    "train.init_steps=25",
+    "train.test_freq=50",
+    "train.checkpoint_freq=25",
+    "train.eval_batch_size=16",
+    "train.ood_batch_size=32",
+    "train.progress=false",
+    "cem.num_candidates=8",
+    "cem.num_elites=4",
+    "cem.num_iters=1",
+]
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_lock_blocks_while_its_holder_lives_and_is_taken_over_when_stale(tmp_path: Path) -> None:
+    lock = take_lock(tmp_path)
+    assert lock is not None and json.loads(lock.read_text())["pid"] == os.getpid()
+    assert take_lock(tmp_path) is None  # held by this live process
+    lock.write_text(str(_dead_pid()))  # the older plain-pid format, holder gone
+    assert take_lock(tmp_path) is not None
+
+
+def test_lock_on_another_host_is_kept_unless_it_is_this_tasks_earlier_attempt(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / ".lock").write_text(json.dumps({"host": "elsewhere", "pid": 1, "owner": "t1"}))
+    assert take_lock(tmp_path) is None  # cannot see that host's processes: assume alive
+    assert take_lock(tmp_path, owner="t2") is None  # another task's lock
+    lock = take_lock(tmp_path, owner="t1")  # a retry of the task whose node died
+    assert lock is not None and json.loads(lock.read_text())["owner"] == "t1"
+
+
+def test_line_log_turns_bar_refreshes_into_throttled_lines(tmp_path: Path) -> None:
+    log = LineLog(tmp_path / "x.log", interval=3600.0)
+    log.write("[threads] torch 1\n")
+    for i in range(1, 6):
+        log.write(f"\r\x1b[Arun: {i}/5 steps")  # a bar refresh with a cursor move
+    log.write("\n")
+    print("ran in 1 s", file=log)
+    log.close()
+    lines = [line.split(" ", 1)[1] for line in (tmp_path / "x.log").read_text().splitlines()]
+    # the first refresh at once, then none within the interval, the latest before the next line
+    assert lines == ["[threads] torch 1", "run: 1/5 steps", "run: 5/5 steps", "ran in 1 s"]
+
+
+def test_record_covers_the_same_config_at_its_budget_only() -> None:
+    cfg = load_config(None, TINY)
+    rec = {"finished_step": 50, "config": {**cfg, "train": {**cfg["train"], "progress": True}}}
+    assert record_covers(rec, cfg)  # execution keys do not count
+    assert not record_covers({**rec, "finished_step": 25}, cfg)
+    longer = load_config(None, [*TINY, "train.total_steps=75"])
+    assert not record_covers(rec, longer)
+    other = load_config(None, [*TINY, "cem.num_iters=2"])
+    assert not record_covers(rec, other)
+
+
+def test_local_sweep_files_records_skips_them_and_reports_a_bad_run_once(tmp_path: Path) -> None:
+    cfg = load_config(None, TINY)
+    bad = load_config(None, [*TINY, "model.config={no_such_key: 1}", "seed=2"])
+    jobs = [("mlp s1", cfg, tmp_path / "s1", "mlp"), ("mlp s2", bad, tmp_path / "s2", "mlp")]
+    said: list[str] = []
+    out = execute(jobs, "local", records=tmp_path / "records", report=said.append)
+    assert [o.status for o in out] == ["done", "failed"]
+    assert "no_such_key" in out[1].message and sum("mlp s2" in s for s in said) == 1
+    assert "no_such_key" in (tmp_path / "s2" / LOG_FILE).read_text()
+    rec_path = tmp_path / "records" / "chemical" / "full_fork" / "mlp" / "seed1" / "record.json"
+    assert out[0].record == rec_path and covered(jobs[0], tmp_path / "records") == rec_path
+    log = (tmp_path / "s1" / LOG_FILE).read_text()
+    assert "50/50" in log and "ran in" in log  # the loop step is in the run's log
+    assert len((tmp_path / "s1" / ATTEMPTS_FILE).read_text().splitlines()) == 1
+    first = json.loads(rec_path.read_text())
+    # a second sweep skips the run by its record, even with its run directory gone
+    (tmp_path / "s1" / "done.json").unlink()
+    again = execute(jobs[:1], "local", records=tmp_path / "records", report=said.append)
+    assert again[0].status == "skipped" and "record" in again[0].message
+    assert record_numbers(json.loads(rec_path.read_text())) == record_numbers(first)
+
+
+def test_bad_backend_and_retries_are_refused() -> None:
+    with pytest.raises(ValueError, match="backend"):
+        execute([], "slurm")
+    with pytest.raises(ValueError, match="retries"):
+        execute([], "ray", retries=-1)
+
+
+def test_reproduce_refuses_address_without_ray_backend() -> None:
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "reproduce.py"), "--address", "auto"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 2 and "--address needs --backend ray" in res.stderr

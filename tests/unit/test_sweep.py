@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ import torch
 from fcdl_planner.config import load_config
 from fcdl_planner.sweep import (
     ATTEMPTS_FILE,
+    LOCK_STALE_S,
     LOG_FILE,
     LineLog,
     covered,
@@ -68,6 +70,10 @@ def test_lock_on_another_host_is_kept_unless_it_is_this_tasks_earlier_attempt(
     assert take_lock(tmp_path, owner="t2") is None  # another task's lock
     lock = take_lock(tmp_path, owner="t1")  # a retry of the task whose node died
     assert lock is not None and json.loads(lock.read_text())["owner"] == "t1"
+    lock.write_text(json.dumps({"host": "elsewhere", "pid": 1, "owner": "t3"}))
+    old = time.time() - LOCK_STALE_S - 1
+    os.utime(lock, (old, old))  # its heartbeat stopped: the holder's node is gone
+    assert take_lock(tmp_path, owner="t2") is not None
 
 
 def test_line_log_turns_bar_refreshes_into_throttled_lines(tmp_path: Path) -> None:
@@ -129,3 +135,24 @@ def test_reproduce_refuses_address_without_ray_backend() -> None:
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert res.returncode == 2 and "--address needs --backend ray" in res.stderr
+
+
+def test_a_running_run_keeps_its_lock_fresh_and_drops_it_at_the_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import fcdl_planner.mbrl as mbrl
+    import fcdl_planner.sweep as sweep
+
+    monkeypatch.setattr(sweep, "HEARTBEAT_S", 0.05)
+    fresh: list[bool] = []
+
+    def fake_train(cfg: dict, out: Path, resume: bool) -> None:
+        lock = out / ".lock"
+        old = time.time() - 1000
+        os.utime(lock, (old, old))
+        time.sleep(0.5)
+        fresh.append(lock.stat().st_mtime > old + 500)
+
+    monkeypatch.setattr(mbrl, "train", fake_train)
+    assert sweep.run_one({"train": {"total_steps": 1}}, tmp_path).startswith("ran")
+    assert fresh == [True] and not (tmp_path / ".lock").exists()

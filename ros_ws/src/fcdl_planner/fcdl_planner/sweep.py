@@ -25,6 +25,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -40,6 +41,8 @@ ATTEMPTS_FILE = "attempts.jsonl"
 # keys that decide how a run executes, not its numbers (ignored when records are compared)
 EXECUTION_KEYS = (("run_dir",), ("train", "progress"))
 _RUN_FILES = ("config.yaml", "metrics.jsonl", "train.csv", "eval.csv")
+HEARTBEAT_S = 30.0  # a held run lock is touched this often
+LOCK_STALE_S = 300.0  # a lock from another host untouched for this long is stale
 _ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 _LINE_TOKENS = re.compile(r"(\r|\n)")
 
@@ -56,10 +59,14 @@ class Outcome:
 
 
 # ------------------------------------------------------------------------------ one run
-def _holder_alive(holder: dict[str, Any]) -> bool:
-    """Whether the process named by a lock on this host still runs (other hosts: assume so)."""
+def _holder_alive(holder: dict[str, Any], lock: Path) -> bool:
+    """Whether the process named by a lock still runs: on this host by its pid, on another
+    host by the lock's heartbeat (refreshed every ``HEARTBEAT_S`` while its run goes on)."""
     if holder.get("host") not in (None, socket.gethostname()):
-        return True
+        try:
+            return time.time() - lock.stat().st_mtime < LOCK_STALE_S
+        except OSError:
+            return False
     try:
         os.kill(int(holder["pid"]), 0)
     except (ProcessLookupError, ValueError, KeyError, TypeError):
@@ -82,14 +89,15 @@ def _read_lock(lock: Path) -> dict[str, Any]:
 def take_lock(out: Path, owner: str | None = None) -> Path | None:
     """Take ``out/.lock``; None while another live process holds it.
 
-    A lock is stale when its process is gone (same host) or when it was taken by an earlier
-    attempt of the same ``owner`` (a Ray task retried after its worker or node died)."""
+    A lock is stale when its process is gone (same host), when its heartbeat stopped
+    (another host), or when it was taken by an earlier attempt of the same ``owner`` (a Ray
+    task retried after its worker or node died)."""
     out.mkdir(parents=True, exist_ok=True)
     lock = out / ".lock"
     if lock.exists():
         holder = _read_lock(lock)
         same_task = owner is not None and holder.get("owner") == owner
-        if holder and not same_task and _holder_alive(holder):
+        if holder and not same_task and _holder_alive(holder, lock):
             return None
         lock.unlink(missing_ok=True)
     try:
@@ -112,6 +120,8 @@ def run_one(cfg: dict[str, Any], out: Path, owner: str | None = None) -> str:
     lock = take_lock(out, owner)
     if lock is None:
         return "skipped (another process is running it)"
+    beat = threading.Event()
+    threading.Thread(target=_heartbeat, args=(lock, beat), daemon=True).start()
     try:
         resume = (out / "checkpoint.json").exists()
         if done.exists():
@@ -123,7 +133,17 @@ def run_one(cfg: dict[str, Any], out: Path, owner: str | None = None) -> str:
         train(cfg, out, resume=resume)
         return f"{'resumed' if resume else 'ran'} in {time.time() - t0:.0f} s"
     finally:
+        beat.set()
         lock.unlink(missing_ok=True)
+
+
+def _heartbeat(lock: Path, stop: threading.Event) -> None:
+    """Refresh the lock's mtime every ``HEARTBEAT_S`` until ``stop`` is set."""
+    while not stop.wait(HEARTBEAT_S):
+        try:
+            os.utime(lock)
+        except OSError:
+            return
 
 
 class LineLog(io.TextIOBase):

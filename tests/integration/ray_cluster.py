@@ -1,8 +1,10 @@
-"""A real Ray cluster on this machine for tests: a head and worker nodes, each `ray start` in a
-session of its own (so every process of a node, its workers included, is found by session id
-and ended by pid), and a random auth token per cluster. Every node is asked for 127.0.0.1;
-Ray 2.61 replaces a loopback node address by this host's own address (its servers listen on
-all interfaces, no option narrows that), so the token is what keeps other hosts out."""
+"""A real Ray cluster on this machine for tests, reachable on loopback only: every node runs in
+one network namespace that has nothing but ``lo`` (made with ``unshare -n``, entered with
+``nsenter``; needs root), so Ray, which replaces a loopback node address by the machine's
+interface address when it has one, falls back to 127.0.0.1 and no traffic leaves loopback.
+A head and worker nodes, each `ray start` in a session of its own (so every process of a
+node, its workers included, is found by session id and ended by pid), and a random auth
+token per cluster. Commands that talk to the cluster run with ``prefix`` in front."""
 
 from __future__ import annotations
 
@@ -75,14 +77,51 @@ class LocalCluster:
             "RAY_health_check_failure_threshold": "3",
         }
         self.sessions: list[int] = []
+        self.prefix = self._loopback_namespace()
         head = ["--head", "--port", str(self.port), "--include-dashboard=false"]
         self.head = self._start(head, num_cpus)
 
+    def _loopback_namespace(self) -> list[str]:
+        """Start a process holding a new network namespace with only ``lo`` (up); returns
+        the command prefix that runs a program inside it."""
+        holder = subprocess.Popen(
+            ["unshare", "-n", "sh", "-c", "ip link set lo up && exec sleep infinity"],
+            start_new_session=True,
+        )
+        self.sessions.append(holder.pid)
+        prefix = ["nsenter", f"--net=/proc/{holder.pid}/ns/net", "--"]
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            links = subprocess.run(
+                [*prefix, "ip", "-o", "link"], capture_output=True, text=True
+            ).stdout  # fmt: skip
+            if holder.poll() is None and links.count(": ") == 2 and "LOOPBACK,UP" in links:
+                return prefix  # one link only (lo), and it is up
+            time.sleep(0.05)
+        raise RuntimeError("could not make a loopback-only network namespace (unshare -n)")
+
+    def addresses(self) -> set[str]:
+        """The IP addresses named on the command lines of the cluster's processes."""
+        found = set()
+        for sid in self.sessions:
+            for pid in session_pids(sid):
+                try:
+                    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+                except OSError:
+                    continue
+                for arg in cmd:
+                    key, _, value = arg.partition("=")
+                    if key in ("--node-ip-address", "--node_ip_address"):
+                        found.add(value)
+                    elif key == "--gcs-address":
+                        found.add(value.rsplit(":", 1)[0])
+        return found
+
     def _start(self, args: list[str], num_cpus: int) -> int:
         cmd = [
-            RAY, "start", *args, "--temp-dir", str(self.tmp), "--num-cpus", str(num_cpus),
-            "--node-ip-address", "127.0.0.1", "--object-store-memory", OBJECT_STORE,
-            "--disable-usage-stats",
+            *self.prefix, RAY, "start", *args, "--temp-dir", str(self.tmp),
+            "--num-cpus", str(num_cpus), "--node-ip-address", "127.0.0.1",
+            "--object-store-memory", OBJECT_STORE, "--disable-usage-stats",
         ]  # fmt: skip
         proc = subprocess.Popen(
             cmd, env=self.env, start_new_session=True, cwd=self.tmp,

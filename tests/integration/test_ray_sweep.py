@@ -91,8 +91,10 @@ def clean(cluster: LocalCluster, tmp_path_factory: pytest.TempPathFactory) -> Pa
     """The clean sweep on head + worker node (the worker node is ended afterwards)."""
     node = cluster.add_node(num_cpus=1)
     root = tmp_path_factory.mktemp("clean")
-    res = _run(_cmd(root, "--backend", "ray", "--address", cluster.address), cluster.env)
+    cmd = _cmd(root, "--backend", "ray", "--address", cluster.address)
+    res = _run([*cluster.prefix, *cmd], cluster.env)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert cluster.addresses() == {"127.0.0.1"}  # every node on loopback
     cluster.kill_node(node)
     return root
 
@@ -127,7 +129,8 @@ def test_killed_worker_node_mid_sweep_still_finishes_with_equal_records(
 ) -> None:
     node = cluster.add_node(num_cpus=1)
     proc = subprocess.Popen(
-        _cmd(tmp_path, "--backend", "ray", "--address", cluster.address, "--retries", "2"),
+        [*cluster.prefix,
+         *_cmd(tmp_path, "--backend", "ray", "--address", cluster.address, "--retries", "2")],
         env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     killed = None
@@ -170,8 +173,8 @@ def test_a_run_that_fails_by_itself_is_reported_once_and_not_retried(
 ) -> None:
     bad = ["--set", "model.config={feature_dim: 16, no_such_key: 1}"]
     res = _run(
-        _cmd(tmp_path, "--backend", "ray", "--address", cluster.address, *bad,
-             methods="ncd", seeds="1"),
+        [*cluster.prefix, *_cmd(tmp_path, "--backend", "ray", "--address", cluster.address,
+                                *bad, methods="ncd", seeds="1")],
         cluster.env,
     )  # fmt: skip
     assert res.returncode == 1, res.stdout[-2000:] + res.stderr[-2000:]

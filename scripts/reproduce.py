@@ -21,10 +21,8 @@ The paper's numbers (ICLR-2024 text) stand beside ours.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +34,8 @@ for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
 
 from fcdl_planner import report  # noqa: E402
 from fcdl_planner.config import ConfigError, load_config  # noqa: E402
-from fcdl_planner.mbrl import train  # noqa: E402
-from fcdl_planner.records import export_record, load_records  # noqa: E402
+from fcdl_planner.records import load_records  # noqa: E402
+from fcdl_planner.sweep import execute as run_sweep  # noqa: E402
 
 # Method-label suffixes: a variant of a method under its own row (and record folder).
 #   _k<K>  FCDL/NCD with codebook_size K (Table 3);
@@ -69,87 +67,16 @@ def run_dir(root: Path, rule: str, method: str, seed: int, steps: int) -> Path:
     return root / rule / method / f"s{seed}_steps{steps}"
 
 
-def _lock(out: Path) -> Path | None:
-    """Take ``out/.lock`` (holds the pid); None when another live process holds it."""
-    out.mkdir(parents=True, exist_ok=True)
-    lock = out / ".lock"
-    if lock.exists():
-        try:
-            os.kill(int(lock.read_text().strip() or 0), 0)
-            return None  # holder alive
-        except (ProcessLookupError, ValueError):
-            lock.unlink(missing_ok=True)  # stale
-        except PermissionError:
-            return None
-    try:
-        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-    except FileExistsError:
-        return None
-    os.write(fd, str(os.getpid()).encode())
-    os.close(fd)
-    return lock
-
-
-def run_one(cfg: dict[str, Any], out: Path) -> str:
-    """Run, resume or skip one configuration; returns what happened."""
-    done = out / "done.json"
-    if done.exists() and json.loads(done.read_text())["step"] >= cfg["train"]["total_steps"]:
-        return "skipped (finished)"
-    lock = _lock(out)
-    if lock is None:
-        return "skipped (another process is running it)"
-    try:
-        resume = (out / "checkpoint.json").exists()
-        if done.exists():
-            done.unlink()
-        if (out / "config.yaml").exists() and not resume:
-            # started but no checkpoint yet: restart from scratch
-            for name in ("config.yaml", "metrics.jsonl", "train.csv", "eval.csv"):
-                (out / name).unlink(missing_ok=True)
-        t0 = time.time()
-        train(cfg, out, resume=resume)
-        return f"{'resumed' if resume else 'ran'} in {time.time() - t0:.0f} s"
-    finally:
-        lock.unlink(missing_ok=True)
-
-
-def _job(cfg: dict[str, Any], out: Path, method: str, records: Path | None) -> str:
-    """Run one configuration (:func:`run_one`), then export its record once it has finished."""
-    msg = run_one(cfg, out)
-    if records is not None and (out / "done.json").exists():
-        msg += f"; record {export_record(out, records, method)}"
-    return msg
-
-
-def _nice(niceness: int) -> None:
-    if niceness:
-        os.nice(niceness)
-
-
 def execute(jobs: list[tuple[str, dict[str, Any], Path, str]], workers: int, niceness: int,
-            records: Path | None) -> None:  # fmt: skip
-    """Run ``(label, cfg, out, method)`` jobs: in this process (``workers`` = 1) or in a pool
-    of ``workers`` fresh processes (one per run, ``nice``-d by ``niceness``)."""
-    if workers <= 1:
-        _nice(niceness)
-        for label, cfg, out, method in jobs:
-            print(f"[{label}] {_job(cfg, out, method, records)}", flush=True)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_nice, initargs=(niceness,), max_tasks_per_child=1
-    ) as pool:
-        futures = {
-            pool.submit(_job, cfg, out, method, records): label for label, cfg, out, method in jobs
-        }
-        for fut in as_completed(futures):
-            try:
-                print(f"[{futures[fut]}] {fut.result()}", flush=True)
-            except Exception as exc:  # noqa: BLE001 - report and go on with the other runs
-                print(f"[{futures[fut]}] failed: {exc!r}", flush=True)
+            records: Path | None, backend: str = "local", address: str | None = None,
+            retries: int = 3) -> int:  # fmt: skip
+    """Run ``(label, cfg, out, method)`` jobs on ``backend`` (``fcdl_planner.sweep``): local
+    (in this process, or ``workers`` fresh processes) or Ray; returns the number that failed."""
+    outcomes = run_sweep(jobs, backend, workers, niceness, records, address, retries)
+    failed = [o.label for o in outcomes if o.status == "failed"]
+    if failed:
+        print(f"[reproduce] failed (errors above): {', '.join(failed)}", file=sys.stderr)
+    return len(failed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,13 +97,31 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--curves",
-        default="docs/results/study_curves.png",
-        help="learning-curve figure built from the records",
+        default=None,
+        help="learning-curve figure built from the records (default with --out: "
+        "<out dir>/results/study_curves.png; none without --out)",
     )
     p.add_argument(
         "--tables-only", action="store_true", help="do not run, only tabulate the records"
     )
-    p.add_argument("--jobs", type=int, default=1, help="runs side by side (fresh processes)")
+    p.add_argument(
+        "--jobs", type=int, default=1,
+        help="runs side by side (fresh processes; with --backend ray and no --address, the "
+        "CPUs of the local Ray)",
+    )  # fmt: skip
+    p.add_argument(
+        "--backend", choices=("local", "ray"), default="local",
+        help="local: this machine's processes; ray: one Ray task per run (docs/training.md)",
+    )  # fmt: skip
+    p.add_argument(
+        "--address", default=None,
+        help="with --backend ray: join this Ray cluster (e.g. 10.0.0.1:6379 or auto); "
+        "default: start a local Ray for the sweep",
+    )  # fmt: skip
+    p.add_argument(
+        "--retries", type=int, default=3,
+        help="with --backend ray: retries of a run whose worker process or node died",
+    )  # fmt: skip
     p.add_argument("--nice", type=int, default=10, help="niceness of the runs (0: none)")
     p.add_argument(
         "--records",
@@ -184,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
         help="folder of the compact run records (written as runs finish, read by the tables)",
     )
     args = p.parse_args(argv)
+    if args.address and args.backend != "ray":
+        p.error("--address needs --backend ray")
+    if args.retries < 0:
+        p.error("--retries: must be >= 0")
     methods = [m for m in args.methods.split(",") if m]
     rules = [r for r in args.rules.split(",") if r]
     if "-" in args.seeds:
@@ -217,22 +166,28 @@ def main(argv: list[str] | None = None) -> int:
                     return 2
                 # the variant's keys win over a --set model.config={...} (which replaces it)
                 cfg["model"]["config"] = {**cfg["model"]["config"], **mcfg}
-                if args.jobs > 1:
-                    cfg["train"]["progress"] = False  # one bar per run would interleave
                 jobs.append((f"{rule} {method} s{seed}", cfg, out, method))
+    failed = 0
     if jobs:
+        where = f"Ray at {args.address}" if args.address else f"{args.jobs} side by side"
         print(
-            f"[reproduce] {len(jobs)} runs, {args.jobs} side by side, torch threads per run "
-            f"{jobs[0][1]['torch_threads'] or 'default'}, nice {args.nice}; "
-            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}",
+            f"[reproduce] {len(jobs)} runs, backend {args.backend}, {where}, torch threads per "
+            f"run {jobs[0][1]['torch_threads'] or 'default'}, nice {args.nice}; "
+            f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; logs: <run dir>/run.log",
             flush=True,
         )
-        execute(jobs, args.jobs, args.nice, records)
+        failed = execute(
+            jobs, args.jobs, args.nice, records, args.backend, args.address, args.retries
+        )
     recs = load_records(records)
     section = report.study_markdown(recs, args.steps)
-    curves = report.plot_learning_curves(recs, args.steps, Path(args.curves))
     print(section)
-    print(f"[reproduce] learning curves: {curves}")
+    curves = args.curves or (
+        Path(args.out).parent / "results" / "study_curves.png" if args.out else None
+    )
+    if curves:
+        drawn = report.plot_learning_curves(recs, args.steps, Path(curves))
+        print(f"[reproduce] learning curves: {drawn}")
     if args.out:
         out = Path(args.out)
         doc = out.read_text() if out.exists() else ""
@@ -241,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             out.write_text(f"{report.BEGIN}\n{section}{report.END}\n")
         print(f"[reproduce] tables written to {out}")
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -301,7 +301,7 @@ def difference_table(groups, rule: str, how: str) -> list[str]:
 def provenance_lines(groups) -> list[str]:
     """Commits, machines, thread counts, loads and wall times of the runs in the tables."""
     commits: dict[str, list[str]] = {}
-    machines, walls, loads = set(), [], []
+    machines, walls, loads, loads_end = set(), [], [], []
     for (rule, m), recs in sorted(groups.items()):
         for r in recs:
             for seg in r["provenance"]:
@@ -314,6 +314,8 @@ def provenance_lines(groups) -> list[str]:
                              f"{mc.get('torch_threads')} torch thread(s)")  # fmt: skip
                 if mc.get("load_avg"):
                     loads.append(mc["load_avg"][0])
+                if seg.get("load_avg_end"):
+                    loads_end.append(seg["load_avg_end"][0])
             walls.append(r["wall_s"] / 60)
     out = [f"- commit `{tag}`: {len(runs)} run segment(s)" for tag, runs in commits.items()]
     out.append("- machine: " + "; ".join(sorted(machines)))
@@ -325,7 +327,8 @@ def provenance_lines(groups) -> list[str]:
                 f"; 1-min load average at segment starts {min(loads):.1f}–{max(loads):.1f}"
                 if loads
                 else ""
-            )  # fmt: skip
+            )
+            + (f", at segment ends {min(loads_end):.1f}–{max(loads_end):.1f}" if loads_end else "")
         )
     return out
 

@@ -397,9 +397,9 @@ def plot_learning_curves(records: Sequence[Mapping[str, Any]], budget: int, path
                 st = [summarize(series[x]) for x in xs]
                 k = 100.0 if j else 1.0
                 mean = [k * s.mean for s in st]
-                (line,) = axes[i, j].plot(
-                    xs, mean, marker=".", label=f"{m} ({len(groups[(rule, m)])})"
-                )
+                seeds = len(groups[(rule, m)])
+                label = f"{m} ({seeds} seed{'s' if seeds > 1 else ''})"
+                (line,) = axes[i, j].plot(xs, mean, marker=".", label=label)
                 lo = [k * (s.lo if s.n > 1 else s.mean) for s in st]
                 hi = [k * (s.hi if s.n > 1 else s.mean) for s in st]
                 axes[i, j].fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15)

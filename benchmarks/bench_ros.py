@@ -82,7 +82,8 @@ def ros_rate(
     from fcdl_sim.ros.mcap_io import iter_decoded
     from fcdl_sim.tools.launch_graph import Graph
 
-    mcap = tmp / f"{ckpt.stem}.mcap"
+    # a fresh bag directory per run (the recorder refuses a non-empty one)
+    mcap = tmp / f"{ckpt.stem}_{time.strftime('%H%M%S')}_{time.perf_counter_ns()}"
     g = Graph(log_dir=tmp / f"{ckpt.stem}_logs", env=env)
     try:
         g.start("recorder", {"output": str(mcap)})

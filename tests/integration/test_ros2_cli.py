@@ -6,6 +6,7 @@ install lacks say so."""
 from __future__ import annotations
 
 import re
+import shutil
 import signal
 import subprocess
 import time
@@ -17,7 +18,10 @@ from rosgraph import ROOT, Graph, InTestNode
 
 pytestmark = pytest.mark.ros
 
+# the venv's wrapper on the wheel install (scripts/setup.sh), the real CLI on a ROS install
 ROS2 = ROOT / ".venv" / "bin" / "ros2"
+if not ROS2.exists() and shutil.which("ros2"):
+    ROS2 = Path(shutil.which("ros2"))
 FIXTURE = ROOT / "tests" / "replay" / "fixtures" / "chemical_test1.mcap"
 
 
@@ -25,12 +29,6 @@ def _ros2(env: dict, *args: str, timeout: float = 60) -> subprocess.CompletedPro
     return subprocess.run(
         [str(ROS2), *args], env=env, capture_output=True, text=True, timeout=timeout
     )
-
-
-@pytest.fixture(autouse=True)
-def _needs_wrapper() -> None:
-    if not ROS2.exists():
-        pytest.skip("no .venv/bin/ros2 (run scripts/setup.sh on the wheel install)")
 
 
 def test_run_topics_nodes_and_rate(graph: Graph, ros_env: dict) -> None:

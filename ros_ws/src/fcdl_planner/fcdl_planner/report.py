@@ -416,18 +416,25 @@ def plot_learning_curves(records: Sequence[Mapping[str, Any]], budget: int, path
     return path
 
 
-BEGIN, END = "<!-- study-tables:begin -->", "<!-- study-tables:end -->"
+def markers(name: str) -> tuple[str, str]:
+    """The begin/end comments that delimit the generated section ``name`` of a document."""
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
 
 
-def replace_section(doc: str, section: str) -> str:
-    """``doc`` with the text between the study markers replaced by ``section``."""
-    if BEGIN not in doc or END not in doc:
-        raise ValueError(f"the document lacks the markers {BEGIN} ... {END}")
-    head, rest = doc.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{section}{END}{tail}"
+BEGIN, END = markers("study-tables")
 
 
-def current_section(doc: str) -> str:
-    """The text between the study markers of ``doc``."""
-    return doc.split(BEGIN, 1)[1].split(END, 1)[0].lstrip("\n")
+def replace_section(doc: str, section: str, name: str = "study-tables") -> str:
+    """``doc`` with the text between the markers of section ``name`` replaced by ``section``."""
+    begin, end = markers(name)
+    if begin not in doc or end not in doc:
+        raise ValueError(f"the document lacks the markers {begin} ... {end}")
+    head, rest = doc.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{begin}\n{section}{end}{tail}"
+
+
+def current_section(doc: str, name: str = "study-tables") -> str:
+    """The text between the markers of section ``name`` of ``doc``."""
+    begin, end = markers(name)
+    return doc.split(begin, 1)[1].split(end, 1)[0].lstrip("\n")

@@ -1,0 +1,56 @@
+"""Regularisation weight chosen without ground truth: the paired one-SE rule, and the
+Magnetic λ table in docs/results.md kept equal to what the committed records give."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+from fcdl_model.selection import one_se_choice
+from fcdl_planner import report
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_picks_the_largest_value_not_measurably_worse_than_the_best() -> None:
+    # seed offsets (different data) are much larger than the differences between values
+    offset = {1: 0.0, 2: 5.0, 3: -4.0}
+    losses = {
+        0.01: {s: 1.00 + o for s, o in offset.items()},
+        0.1: {s: 1.00 + o + e for (s, o), e in zip(offset.items(), (0.01, -0.01, 0.005))},
+        1.0: {s: 1.00 + o + 0.3 for s, o in offset.items()},  # clearly worse on every seed
+    }
+    c = one_se_choice(losses)
+    assert c.best == 0.01
+    assert c.excess[0.1][0] == pytest.approx(0.005 / 3)
+    assert c.chosen == 0.1
+    # unpaired, the seed spread (std ~4.5) would hide the 0.3 excess of λ = 1 entirely
+    assert c.excess[1.0] == pytest.approx((0.3, 0.0), abs=1e-12)
+
+
+def test_the_best_value_is_chosen_when_every_stronger_one_is_worse() -> None:
+    losses = {0.01: {1: 2.0, 2: 3.0}, 0.1: {1: 1.0, 2: 2.0}, 1.0: {1: 1.5, 2: 2.6}}
+    c = one_se_choice(losses)
+    assert (c.best, c.chosen) == (0.1, 0.1)
+
+
+def test_rejects_unpaired_or_single_seed_candidates() -> None:
+    with pytest.raises(ValueError, match="same seeds"):
+        one_se_choice({0.1: {1: 1.0, 2: 1.0}, 1.0: {1: 1.0, 3: 1.0}})
+    with pytest.raises(ValueError, match="at least 2"):
+        one_se_choice({0.1: {1: 1.0}, 1.0: {1: 2.0}})
+    with pytest.raises(ValueError, match="non-finite"):
+        one_se_choice({0.1: {1: 1.0, 2: float("nan")}})
+
+
+def test_docs_lambda_table_equals_the_records() -> None:
+    spec = importlib.util.spec_from_file_location("select_lambda", ROOT / "scripts/select_lambda.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    built = mod.markdown(mod.load(ROOT / "results" / "magnetic" / "lambda"))
+    doc = (ROOT / "docs" / "results.md").read_text()
+    assert report.current_section(doc, mod.SECTION) == built, (
+        "docs/results.md is stale: run `python scripts/select_lambda.py --tables-only "
+        "--out docs/results.md`"
+    )

@@ -242,3 +242,47 @@ def test_grader_discovers_in_the_loop_and_resumes_exactly(tmp_path: Path) -> Non
     train(load_config(None, [*grader, "train.total_steps=75"]), part)
     train(load_config(None, [*grader, "train.total_steps=100"]), part, resume=True)
     assert torch.equal(final_model(part).edges, model.edges)
+
+
+# tiny sizes of every model the tests above don't run in the loop
+LOOP_MODELS = {
+    "fcdl": "{feature_dim: 16, head_dims: [16, 16], vq_encode_dims: [16], code_dim: 4, "
+    "codebook_size: 4, vq_decode_dims: [8]}",
+    "ncd": "{feature_dim: 16, head_dims: [16, 16], aux_dims: [16]}",
+    "oracle": "{feature_dim: 16, head_dims: [16, 16]}",
+    "modular": "{hidden_dims: [16, 16]}",
+    "nps": "{num_rules: 3, rule_embed_dim: 8, selector_dim: 8, feature_dims: [16], "
+    "rule_dims: [16, 16]}",
+    "gnn": "{node_dim: 16, edge_dim: 16, edge_dims: [16, 16], node_dims: [16, 16]}",
+}
+
+
+@pytest.mark.parametrize("name", sorted(LOOP_MODELS))
+def test_every_model_learns_in_the_loop(name: str, tmp_path: Path) -> None:
+    """Each model trains in the MBRL loop (CEM acting on it, one update per loop step), its
+    evaluations carry finite model metrics, its weights move away from the initial ones, and
+    no random number comes from torch's global stream (every draw has its own generator)."""
+    from fcdl_model import build_model
+    from fcdl_model.checkpoint import load_checkpoint
+
+    cfg = load_config(
+        None, [*TINY, f"model.name={name}", f"model.config={LOOP_MODELS[name]}",
+               "train.total_steps=100"],
+    )  # fmt: skip
+    global_rng = torch.random.get_rng_state()
+    summary = train(cfg, tmp_path / name)
+    assert torch.equal(torch.random.get_rng_state(), global_rng)
+    assert summary["updates"] == 50
+    rows = _rows(tmp_path / name / "eval.csv")
+    acc = float(rows[-1]["id/accuracy"])
+    assert 0.0 <= acc <= 1.0 and float(rows[-1]["ood/test1/accuracy"]) >= 0.0
+    assert all(float(r["test1/return"]) > 0 for r in rows)
+    ptr = json.loads((tmp_path / name / "checkpoint.json").read_text())
+    trained, _ = load_checkpoint(tmp_path / name / ptr["dir"] / "model.pt")
+    fresh = build_model(name, trained.spec, cfg["model"]["config"], seed=cfg["seed"])
+    moved = [
+        not torch.equal(p, q)
+        for p, q in zip(trained.state_dict().values(), fresh.state_dict().values())
+        if p.is_floating_point()
+    ]
+    assert moved and sum(moved) >= len(moved) // 2

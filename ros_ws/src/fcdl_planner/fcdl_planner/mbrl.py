@@ -431,7 +431,6 @@ class MBRLLoop:
         self.total, self.init = int(self.tr_cfg["total_steps"]), int(self.tr_cfg["init_steps"])
         self.stride = int(cfg["env"]["seed_stride"])
 
-        torch.manual_seed(seed)  # models draw their training noise from torch's default stream
         self.glue = glue = make_task(cfg)
         self.spec = glue.spec
         self.env = glue.make_env("train", self.E, noisy=False)

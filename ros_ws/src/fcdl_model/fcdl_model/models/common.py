@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import torch
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor, nn
+from torch.nn.utils import skip_init
 
 from ..base import DynamicsModel, StepOutput
 from ..masked import MaskedBlock
@@ -15,7 +16,7 @@ from ..masked import MaskedBlock
 
 def vq_linear(n_in: int, n_out: int, bias: bool, gen: torch.Generator) -> nn.Linear:
     """Linear with the VQ / NCD-aux init: W ~ U(+-sqrt(1.5/in)), b ~ U(+-1/sqrt(in))."""
-    layer = nn.Linear(n_in, n_out, bias=bias)
+    layer = skip_init(nn.Linear, n_in, n_out, bias=bias)  # no draw from the global stream
     with torch.no_grad():
         layer.weight.uniform_(-math.sqrt(1.5 / n_in), math.sqrt(1.5 / n_in), generator=gen)
         if bias:
@@ -25,7 +26,7 @@ def vq_linear(n_in: int, n_out: int, bias: bool, gen: torch.Generator) -> nn.Lin
 
 def default_linear(n_in: int, n_out: int, gen: torch.Generator, bias: bool = True) -> nn.Linear:
     """Linear with PyTorch's default init (U(+-1/sqrt(in)) for weight and bias), seeded."""
-    layer = nn.Linear(n_in, n_out, bias=bias)
+    layer = skip_init(nn.Linear, n_in, n_out, bias=bias)  # no draw from the global stream
     bound = 1 / math.sqrt(n_in)
     with torch.no_grad():
         layer.weight.uniform_(-bound, bound, generator=gen)

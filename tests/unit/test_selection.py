@@ -45,7 +45,8 @@ def test_rejects_unpaired_or_single_seed_candidates() -> None:
 
 
 def test_docs_lambda_table_equals_the_records() -> None:
-    spec = importlib.util.spec_from_file_location("select_lambda", ROOT / "scripts/select_lambda.py")
+    path = ROOT / "scripts" / "select_lambda.py"
+    spec = importlib.util.spec_from_file_location("select_lambda", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     built = mod.markdown(mod.load(ROOT / "results" / "magnetic" / "lambda"))

@@ -11,10 +11,11 @@ the records alone (:mod:`fcdl_planner.report`)::
     .venv/bin/python scripts/reproduce.py --tables-only --out docs/results.md
 
 Method labels: a model name (``fcdl``, ``ncd``, ``oracle``, ``cdl``, ``mlp``, ...) with optional
-suffixes ``_k<K>`` (codebook size K, Table 3) and ``_free`` (the whole graph learned, no
-causal-order prior). Tables: Table 1 (Train n = 0 and test n = 2/4/6 reward), Table 2 (ID and
-OOD n = 2/4/6 accuracy), per rule, for the last evaluation and the mean of the last three, and
-FCDL's difference to every other method with Welch 95 % intervals; Magnetic: Table 1's columns.
+suffixes ``_k<K>`` (codebook size K, Table 3), ``_free`` (the whole graph learned, no
+causal-order prior), ``_kmeans`` and ``_revive`` (FCDL's codebook extras). Tables: Table 1
+(Train n = 0 and test n = 2/4/6 reward), Table 2 (ID and OOD n = 2/4/6 accuracy), per rule,
+for the last evaluation and the mean of the last three, and FCDL's difference to every other
+method with Welch 95 % intervals; Magnetic: Table 1's columns.
 The paper's numbers (ICLR-2024 text) stand beside ours.
 """
 
@@ -41,7 +42,13 @@ from fcdl_planner.sweep import execute as run_sweep  # noqa: E402
 #   _k<K>  FCDL/NCD with codebook_size K (Table 3);
 #   _free  FCDL/NCD learning the whole graph, without the fixed causal-order prior (the upper
 #          triangle and the action column learned, as CDL and GRADER do): the fairness ablation.
-VARIANTS = {"free": {"learn_upper": True, "learn_action": True}}
+#   _kmeans  FCDL with k-means initialisation of the codebook on the first training batch;
+#   _revive  FCDL re-seeding codes whose usage falls below 1 % (dead-code revival).
+VARIANTS = {
+    "free": {"learn_upper": True, "learn_action": True},
+    "kmeans": {"kmeans_init": True},
+    "revive": {"revive_threshold": 0.01},
+}
 
 
 def parse_method(label: str) -> tuple[str, dict[str, Any]]:

@@ -38,3 +38,5 @@ run --rules full_fork --methods fcdl_free,ncd_free --seeds 1-3
 #    that has them (any commit whose tests/unit/test_numerics_pin.py passes unchanged computes
 #    the same FCDL numbers)
 run --rules full_fork,full_chain --methods cdl,grader,nps,modular --seeds 1-3
+# 5. beyond the paper: FCDL with k-means codebook initialisation and with dead-code revival
+run --rules full_fork --methods fcdl_kmeans,fcdl_revive --seeds 1-3

@@ -12,7 +12,7 @@
 #   cd ../study && bash scripts/study.sh /path/to/main
 #
 # Arguments: the checkout whose results/ receives the records (default: this one) and, as
-# STUDY_JOBS / STUDY_NICE in the environment, the layout.
+# STUDY_JOBS / STUDY_NICE / STUDY_AUTOGROUP_NICE in the environment, the layout.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEST="$(cd "${1:-$ROOT}" && pwd)"
@@ -20,6 +20,14 @@ PY="${STUDY_PYTHON:-$DEST/.venv/bin/python}"
 JOBS="${STUDY_JOBS:-2}"
 NICE="${STUDY_NICE:-10}"
 cd "$ROOT"
+# Linux's autogroup scheduler (kernel.sched_autogroup_enabled = 1) shares the CPU between
+# sessions first, so a process's nice acts only against its own session: a study started with
+# setsid then gets no more CPU than one test run of another session. STUDY_AUTOGROUP_NICE sets
+# this session's group niceness against the others (e.g. -5 to keep the study ahead; root only
+# below 0).
+if [ -n "${STUDY_AUTOGROUP_NICE:-}" ] && [ -w /proc/$$/autogroup ]; then
+  echo "$STUDY_AUTOGROUP_NICE" > /proc/$$/autogroup
+fi
 run() {
   "$PY" scripts/reproduce.py --jobs "$JOBS" --nice "$NICE" --steps 16100 \
     --root "$DEST/runs/study" --records "$DEST/results" "$@"

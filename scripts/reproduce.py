@@ -189,19 +189,20 @@ def main(argv: list[str] | None = None) -> int:
     recs = load_records(records)
     section = report.study_markdown(recs, args.steps)
     print(section)
-    curves = args.curves or (
-        Path(args.out).parent / "results" / "study_curves.png" if args.out else None
-    )
+    name = report.section_name(args.steps)
+    png = "study_curves.png" if args.steps == report.FULL_BUDGET else f"{name}_curves.png"
+    curves = args.curves or (Path(args.out).parent / "results" / png if args.out else None)
     if curves:
         drawn = report.plot_learning_curves(recs, args.steps, Path(curves))
         print(f"[reproduce] learning curves: {drawn}")
     if args.out:
         out = Path(args.out)
         doc = out.read_text() if out.exists() else ""
-        if report.BEGIN in doc:
-            out.write_text(report.replace_section(doc, section))
-        else:
-            out.write_text(f"{report.BEGIN}\n{section}{report.END}\n")
+        begin, end = report.markers(name)
+        if begin in doc:
+            out.write_text(report.replace_section(doc, section, name))
+        else:  # a new section at the end of the document
+            out.write_text(f"{doc.rstrip()}\n\n{begin}\n{section}{end}\n".lstrip())
         print(f"[reproduce] tables written to {out}")
     return 1 if failed else 0
 

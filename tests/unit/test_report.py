@@ -4,6 +4,7 @@ the committed records give."""
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -76,10 +77,33 @@ def test_tables_group_seeds_and_skip_unfinished() -> None:
     assert "| fcdl | 1,2,3,4 |" not in md
 
 
+def test_longer_runs_enter_a_smaller_budget_truncated() -> None:
+    long = _record(1, [1.0, 2.0, 3.0, 4.0], [0.1, 0.2, 0.3, 0.4])  # evals at 1,000 .. 4,000
+    long["total_steps"] = long["finished_step"] = 4000
+    short = {**_record(2, [5.0, 6.0], [0.5, 0.6]), "total_steps": 2000, "finished_step": 2000}
+    groups = report.group([long, short], 2000)
+    cut = groups[("full_fork", "fcdl")][0]
+    assert [e["step"] for e in cut["evals"]] == [1000, 2000]
+    assert max(cut["episodes"]["step"]) <= 2000 and cut["truncated_from"] == 4000
+    assert report.run_summary(cut, "last")["test1/return"] == 2.0
+    assert report.group([long, short], 4000).keys() == {("full_fork", "fcdl")}
+    assert len(report.group([long, short], 4000)[("full_fork", "fcdl")]) == 1
+    md = report.study_markdown([long, short], 2000)
+    assert "Longer runs enter" in md and "full_fork/fcdl (4,000)" in md
+    assert "| fcdl | 1,2 |" in md
+    assert report.section_name(2000) == "study-tables-2000"
+    assert report.section_name(report.FULL_BUDGET) == "study-tables"
+
+
 def test_docs_results_tables_equal_the_committed_records() -> None:
     doc = (ROOT / "docs" / "results.md").read_text()
-    built = report.study_markdown(load_records(ROOT / "results"), report.FULL_BUDGET)
-    assert report.current_section(doc) == built, (
-        "docs/results.md is stale: run `python scripts/reproduce.py --tables-only "
-        "--out docs/results.md`"
-    )
+    recs = load_records(ROOT / "results")
+    budgets = [report.FULL_BUDGET] + [
+        int(b) for b in re.findall(r"<!-- study-tables-(\d+):begin -->", doc)
+    ]
+    for budget in budgets:
+        name = report.section_name(budget)
+        assert report.current_section(doc, name) == report.study_markdown(recs, budget), (
+            f"docs/results.md is stale: run `python scripts/reproduce.py --tables-only "
+            f"--steps {budget} --out docs/results.md`"
+        )

@@ -160,15 +160,34 @@ def run_summary(rec: Mapping[str, Any], how: str = "last") -> dict[str, float | 
 
 
 # ---------------------------------------------------------------------------------- tables
+def truncated(rec: Mapping[str, Any], step: int) -> dict[str, Any]:
+    """``rec`` as if its run had stopped at loop step ``step``: evaluations and training
+    episodes up to ``step``. Exact, since a run's numbers up to a step do not depend on its
+    total budget (the loop's schedule has no budget-dependent part; ``tests/unit/test_mbrl.py``
+    checks that a shorter run resumed to the longer budget equals the longer run)."""
+    eps = rec["episodes"]
+    keep = [i for i, s in enumerate(eps["step"]) if s <= step]
+    return {
+        **rec,
+        "evals": [e for e in rec["evals"] if e["step"] <= step],
+        "episodes": {k: [v[i] for i in keep] for k, v in eps.items()},
+        "total_steps": step,
+        "finished_step": step,
+        "truncated_from": rec["total_steps"],
+    }
+
+
 def group(
     records: Iterable[Mapping[str, Any]], budget: int, env: str = "chemical"
 ) -> dict[tuple[str, str], list]:
-    """Finished records of ``env`` at ``budget`` loop steps by ``(rule, method)``, seed order
-    (Magnetic's rule is ``magnetic``)."""
+    """Finished records of ``env`` with at least ``budget`` loop steps by ``(rule, method)``,
+    seed order; longer runs enter :func:`truncated` to ``budget`` (Magnetic's rule is
+    ``magnetic``)."""
     out: dict[tuple[str, str], list] = {}
     for r in records:
-        if r["env"] == env and r["total_steps"] == budget and r["finished_step"] >= budget:
-            out.setdefault((r["rule"], r["method"]), []).append(r)
+        if r["env"] == env and r["total_steps"] >= budget and r["finished_step"] >= budget:
+            rec = r if r["total_steps"] == budget else truncated(r, budget)
+            out.setdefault((r["rule"], r["method"]), []).append(rec)
     for v in out.values():
         v.sort(key=lambda r: r["seed"])
     return out
@@ -333,6 +352,26 @@ def provenance_lines(groups) -> list[str]:
     return out
 
 
+def truncation_lines(groups, budget: int) -> list[str]:
+    """Which cells come from longer runs, read at step ``budget`` (:func:`truncated`)."""
+    longer = sorted({
+        f"{rule}/{m} ({r['truncated_from']:,})"
+        for (rule, m), recs in groups.items() for r in recs if "truncated_from" in r
+    })  # fmt: skip
+    if not longer:
+        return []
+    return [
+        f"Longer runs enter with their evaluations up to loop step {budget:,} (a run's numbers "
+        "up to a step do not depend on its total budget): " + ", ".join(longer) + ".",
+        "",
+    ]
+
+
+def section_name(budget: int) -> str:
+    """The docs/results.md section of the study tables at ``budget`` loop steps."""
+    return "study-tables" if budget == FULL_BUDGET else f"study-tables-{budget}"
+
+
 def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
     """The whole generated study section of docs/results.md."""
     groups = group(records, budget)
@@ -343,9 +382,12 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
         + ". Cells: mean ± sample "
         "std (ddof = 1) [95 % t confidence interval of the mean] over the seeds listed; one "
         "seed: its value. Paper: ICLR-2024 text, 8 seeds. Built by "
-        "`python scripts/reproduce.py --tables-only --records results --out docs/results.md` "
+        "`python scripts/reproduce.py --tables-only "
+        + ("" if budget == FULL_BUDGET else f"--steps {budget} ")
+        + "--records results --out docs/results.md` "
         "from the records under `results/`.",
         "",
+        *truncation_lines({**groups, **magnetic}, budget),
         *provenance_lines({**groups, **magnetic}),
         "",
     ]
@@ -419,9 +461,6 @@ def plot_learning_curves(records: Sequence[Mapping[str, Any]], budget: int, path
 def markers(name: str) -> tuple[str, str]:
     """The begin/end comments that delimit the generated section ``name`` of a document."""
     return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-
-
-BEGIN, END = markers("study-tables")
 
 
 def replace_section(doc: str, section: str, name: str = "study-tables") -> str:

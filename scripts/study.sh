@@ -29,7 +29,7 @@ if [ -n "${STUDY_AUTOGROUP_NICE:-}" ] && [ -w /proc/$$/autogroup ]; then
   echo "$STUDY_AUTOGROUP_NICE" > /proc/$$/autogroup
 fi
 run() {
-  "$PY" scripts/reproduce.py --jobs "$JOBS" --nice "$NICE" --steps 16100 \
+  "$PY" scripts/reproduce.py --jobs "$JOBS" --nice "$NICE" --steps "${STEPS:-16100}" \
     --root "$DEST/runs/study" --records "$DEST/results" "$@"
 }
 # 1. full-fork: the headline comparison first, seeds interleaved
@@ -48,3 +48,9 @@ run --rules full_fork --methods fcdl_free,ncd_free --seeds 1-3
 run --rules full_fork,full_chain --methods cdl,grader,nps,modular --seeds 1-3
 # 5. beyond the paper: FCDL with k-means codebook initialisation and with dead-code revival
 run --rules full_fork --methods fcdl_kmeans,fcdl_revive --seeds 1-3
+# 6. GNN at a reduced budget: at the paper's sizes one update takes 1.31 s and one CEM roll-out
+#    of 640 candidates 0.17 s (x 5 iterations) on one core here (benchmarks/results/models.json),
+#    ~2.2 s per loop step, so the full budget would need ~9 h per run; 9,000 loop steps
+#    (~5 h) is the largest that fits the ~6 h a run may take. Its table (docs/results.md,
+#    section study-tables-9000) reads every other method's full-budget runs at step 9,000.
+STEPS=9000 run --rules full_fork,full_chain --methods gnn --seeds 1-3

@@ -88,6 +88,7 @@ def test_longer_runs_enter_a_smaller_budget_truncated() -> None:
     assert report.run_summary(cut, "last")["test1/return"] == 2.0
     assert report.group([long, short], 4000).keys() == {("full_fork", "fcdl")}
     assert len(report.group([long, short], 4000)[("full_fork", "fcdl")]) == 1
+    assert report.group([long, short], 3000) == {}  # no run planned at 3,000: no table
     md = report.study_markdown([long, short], 2000)
     assert "Longer runs enter" in md and "full_fork/fcdl (4,000)" in md
     assert "| fcdl | 1,2 |" in md

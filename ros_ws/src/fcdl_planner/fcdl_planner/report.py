@@ -181,11 +181,14 @@ def group(
     records: Iterable[Mapping[str, Any]], budget: int, env: str = "chemical"
 ) -> dict[tuple[str, str], list]:
     """Finished records of ``env`` with at least ``budget`` loop steps by ``(rule, method)``,
-    seed order; longer runs enter :func:`truncated` to ``budget`` (Magnetic's rule is
-    ``magnetic``)."""
+    seed order (Magnetic's rule is ``magnetic``). Longer runs enter :func:`truncated` to
+    ``budget``, when some run of ``env`` has exactly that budget (a table exists for it)."""
+    records = [r for r in records if r["env"] == env]
+    if not any(r["total_steps"] == budget for r in records):
+        return {}
     out: dict[tuple[str, str], list] = {}
     for r in records:
-        if r["env"] == env and r["total_steps"] >= budget and r["finished_step"] >= budget:
+        if r["total_steps"] >= budget and r["finished_step"] >= budget:
             rec = r if r["total_steps"] == budget else truncated(r, budget)
             out.setdefault((r["rule"], r["method"]), []).append(rec)
     for v in out.values():

@@ -286,3 +286,23 @@ def test_every_model_learns_in_the_loop(name: str, tmp_path: Path) -> None:
         if p.is_floating_point()
     ]
     assert moved and sum(moved) >= len(moved) // 2
+
+
+OVERLAP_MODELS = {
+    **LOOP_MODELS,
+    "cdl": "{feature_dims: [16, 16], generative_dims: [16, 16], cmi_every: 5}",
+    "grader": "{embed_dim: 16, hidden_dim: 16, discover_every: 2}",
+}
+
+
+@pytest.mark.parametrize("name", ["cdl", "grader", "ncd"])
+def test_overlapped_loop_equals_the_sequential_one(name: str, tmp_path: Path) -> None:
+    """``train.overlap`` (update in a second thread beside the plan, the planner on a synced
+    copy) gives every number of the sequential loop, also for models whose state changes
+    outside the optimizer (CDL's CMI graph from held-out batches, GRADER's discovery)."""
+    base = [*TINY, f"model.name={name}", f"model.config={OVERLAP_MODELS[name]}",
+            "train.total_steps=100"]  # fmt: skip
+    train(load_config(None, base), tmp_path / "seq")
+    train(load_config(None, [*base, "train.overlap=true"]), tmp_path / "ovl")
+    for f in ("train.csv", "eval.csv"):
+        assert _rows(tmp_path / "ovl" / f) == _rows(tmp_path / "seq" / f), f

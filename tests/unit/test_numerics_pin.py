@@ -50,12 +50,12 @@ def platform_key() -> dict[str, str]:
     return {"torch": torch.__version__, "cpu_capability": m["cpu_capability"], "cpu": m["cpu"]}
 
 
-def run_numbers(run_dir: Path) -> dict[str, Any]:
+def run_numbers(run_dir: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """Every number of a short run that a table could use (wall times excluded)."""
     from fcdl_planner.config import load_config
     from fcdl_planner.mbrl import RunFiles, train
 
-    train(load_config(None, CONFIG), run_dir)
+    train(load_config(None, [*CONFIG, *extra]), run_dir)
     files = RunFiles(run_dir)
     evals = []
     for rec in files.read("eval"):
@@ -80,6 +80,17 @@ def test_short_run_reproduces_the_pinned_numbers(tmp_path: Path) -> None:
     else:  # other kernels: exact equality with the pin is not expected; determinism is
         assert numbers == run_numbers(tmp_path / "b")
     assert len(numbers["evals"]) == 2 and len(numbers["episodes"]) == 4
+
+
+def test_overlapped_plan_and_update_give_the_same_numbers(tmp_path: Path) -> None:
+    """``train.overlap``: the update runs in a second thread beside the plan, on another copy
+    of the model; every number equals the sequential loop's."""
+    golden = json.loads(GOLDEN.read_text())
+    overlapped = run_numbers(tmp_path / "overlap", ("train.overlap=true",))
+    if golden["platform"] == platform_key():
+        assert overlapped == golden["numbers"]
+    else:
+        assert overlapped == run_numbers(tmp_path / "sequential")
 
 
 if __name__ == "__main__":

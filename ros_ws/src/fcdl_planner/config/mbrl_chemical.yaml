@@ -29,6 +29,7 @@ train:
   ood_batch_size: 1024   # OOD accuracy batch (local-context transitions)
   checkpoint_freq: 1000  # resumable checkpoint every checkpoint_freq loop steps
   plot_freq: 4000        # run-directory plots every plot_freq loop steps and at the end
+  overlap: false         # plan and update in two threads (same numbers; wants 2 free cores)
   progress: true         # tqdm progress bar
 replay:
   capacity: 1000000

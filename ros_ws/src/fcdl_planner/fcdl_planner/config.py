@@ -69,6 +69,9 @@ DEFAULTS: dict[str, Any] = {
         # run-directory plots at evaluations every plot_freq loop steps and at the last one
         # (a third of an evaluation's time goes to matplotlib)
         "plot_freq": 4000,
+        # plan on a copy of the model while the update runs in a second thread (same
+        # numbers as sequential: the update of a loop step never sees that step's plan)
+        "overlap": False,
         "progress": True,  # tqdm progress bar
     },
     "replay": {

@@ -29,6 +29,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -435,13 +436,17 @@ class MBRLLoop:
         self.spec = glue.spec
         self.env = glue.make_env("train", self.E, noisy=False)
         self.T = glue.episode_length(self.env)
-        self.model = build_model(
-            cfg["model"]["name"], self.spec, cfg["model"]["config"], str(device), seed
-        )
+        build = (cfg["model"]["name"], self.spec, cfg["model"]["config"], str(device), seed)
+        self.model = build_model(*build)
+        # train.overlap: the planner works on a copy, synchronised before every update, so
+        # that the update can run beside the plan in a second thread
+        self.overlap = bool(cfg["train"]["overlap"])
+        self.plan_model = build_model(*build) if self.overlap else self.model
+        self._updater = ThreadPoolExecutor(1, "update") if self.overlap else None
         self.files = RunFiles(run_dir, glue.name)
         self.planner = CEMPlanner(
             self.spec,
-            model_rollout(self.model),
+            model_rollout(self.plan_model),
             glue.reward("train"),
             CEMConfig.from_dict(cfg["cem"]),
             seed=seed + 1,
@@ -511,7 +516,7 @@ class MBRLLoop:
         if self.step < self.init:
             env_a, flat_a = self.glue.random_actions(self.act_rng, self.E)
             return env_a, flat_a, False
-        self.model.eval()
+        self.plan_model.eval()
         res = self.planner.plan(s.to(self.device), g.to(self.device), deterministic=False)
         env_a, flat_a = self.glue.planned_actions(res)
         return env_a, flat_a, bool(res.explored)
@@ -531,6 +536,12 @@ class MBRLLoop:
         logs_out = [dict(self.trainer.update()) for _ in range(self.tr_cfg["updates_per_step"])]
         self.updates = self.trainer.step
         return logs_out
+
+    def _sync_plan_model(self) -> None:
+        """Overlap: the planner's copy takes the model's weights and buffers (codebook,
+        scales, graphs): those before this loop step's update, as in the sequential loop."""
+        if self.plan_model is not self.model:
+            self.plan_model.load_state_dict(self.model.state_dict())
 
     def evaluate(self) -> dict[str, dict[str, float]]:
         """Downstream tests, ID/OOD model metrics (after the warm-up), the ``eval`` record and
@@ -611,6 +622,17 @@ class MBRLLoop:
         self.planner.reset()
         for t in range(T):
             m = clock.mark()
+            updating = self.step >= self.init and self.opt is not None
+            if self.step >= self.init:
+                self._sync_plan_model()  # the plan of step t uses the weights after t - 1
+            # overlap: this step's update (it samples finished episodes only: the same batch
+            # as after the plan) runs beside the plan; at an episode's last step it waits for
+            # the episode to be stored, as in the sequential order
+            pending = (
+                self._updater.submit(self.update)
+                if self._updater is not None and updating and t < T - 1
+                else None
+            )
             env_a, flat_a, expl = self.act(s, g)
             explored += int(expl)
             m = clock.add("plan", m)
@@ -627,7 +649,9 @@ class MBRLLoop:
                 if self.model.wants_data:
                     self.model.observe_data(self.buffer)  # GRADER's graph discovery
                 final_success = float(np.mean(np.asarray(info["success"], bool)))
-            if self.step >= self.init and self.opt is not None:
+            if pending is not None:
+                losses.extend(pending.result())  # overlap: the wait beside the plan
+            elif updating:
                 losses.extend(self.update())
             clock.add("update", m)
             self.step += 1
@@ -694,8 +718,12 @@ class MBRLLoop:
         )
         self.last_ckpt = self.step
         self.model.train()
-        while self.step < self.total:
-            self.run_episode(bar)
+        try:
+            while self.step < self.total:
+                self.run_episode(bar)
+        finally:
+            if self._updater is not None:
+                self._updater.shutdown()
         bar.close()
         glue.close()
         end_segment(self.run_dir, self.step)

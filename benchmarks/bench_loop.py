@@ -97,9 +97,11 @@ def bench_plan(model_name: str, device: str, repeats: int) -> dict[str, float]:
 
 
 def bench_loop(
-    model_name: str, steps: int, num_envs: int, device: str, threads: int
+    model_name: str, steps: int, num_envs: int, device: str, threads: int, overlap: bool = False
 ) -> dict[str, float]:
-    """Run the loop: 25 warm-up steps + ``steps`` CEM/update steps, one evaluation."""
+    """Run the loop: 25 warm-up steps + ``steps`` CEM/update steps, one evaluation.
+    ``overlap``: ``train.overlap`` (plan and update in two threads; the loop step is the
+    main thread's wall time, the per-phase CPU split is then not meaningful)."""
     total = 25 + steps
     overrides = [
         f"model.name={model_name}",
@@ -111,6 +113,7 @@ def bench_loop(
         "train.progress=false",
         f"device={device}",
         f"torch_threads={threads}",
+        f"train.overlap={'true' if overlap else 'false'}",
     ]
     cfg = load_config(None, overrides)
     with tempfile.TemporaryDirectory() as tmp:
@@ -136,7 +139,10 @@ def bench_loop(
                 f"{kind}_loop_s_per_step": loop_s,
                 f"{kind}_eval_s_per_evaluation": tm["eval"],
                 f"{kind}_checkpoint_s": tm["checkpoint"],
-                f"{kind}_speedup_vs_anchor": ANCHOR["s_per_loop_step"][str(max(threads, 1))]
+                # the anchor with as many threads as this loop keeps busy
+                f"{kind}_speedup_vs_anchor": ANCHOR["s_per_loop_step"][
+                    str(min(2, max(threads, 1) + int(overlap)))
+                ]
                 / loop_s,
                 f"{kind}_meets_target": loop_s <= TARGET_S_PER_STEP,
                 f"{kind}_projected_full_budget_h": proj / 3600,
@@ -153,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan-repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--overlap", action="store_true", help="train.overlap (plan beside update)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "loop.json"))
     args = p.parse_args(argv)
     if args.threads:
@@ -168,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             "torch": torch.__version__,
             "torch_threads": torch.get_num_threads(),
             "device": args.device,
+            "overlap": args.overlap,
             "cuda": torch.cuda.get_device_name(0) if args.device.startswith("cuda") else None,
             "load_avg_at_start": os.getloadavg(),
         },
@@ -180,7 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{name}] planner micro-benchmark ...", flush=True)
         plan = bench_plan(name, args.device, args.plan_repeats)
         print(f"[{name}] loop ({args.steps} steps, {args.num_envs} envs) ...", flush=True)
-        loop = bench_loop(name, args.steps, args.num_envs, args.device, torch.get_num_threads())
+        loop = bench_loop(
+            name, args.steps, args.num_envs, args.device, torch.get_num_threads(), args.overlap
+        )
         loop["ref_units_per_loop_step"] = reference_units(loop["wall_loop_s_per_step"], ref_before)
         result["models"][name] = {"loop": loop, "plan_call": plan}
         print(json.dumps({name: {"loop": loop, "plan_call": plan}}, indent=1), flush=True)

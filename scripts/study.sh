@@ -46,9 +46,13 @@ run --rules full_fork --methods fcdl_free,ncd_free --seeds 1-3
 #    that has them (any commit whose tests/unit/test_numerics_pin.py passes unchanged computes
 #    the same FCDL numbers)
 run --rules full_fork,full_chain --methods cdl,grader,nps,modular --seeds 1-3
-# 5. beyond the paper: FCDL with k-means codebook initialisation and with dead-code revival
+# 5. Magnetic, every column of Table 1 but GRADER's (categorical only), at the Magnetic
+#    preset's 5,000 loop steps; FCDL's and NCD's sparsity weight is the one chosen without
+#    ground truth by scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS)
+STEPS=5000 run --rules magnetic --methods mlp,modular,gnn,nps,cdl,oracle,ncd,fcdl --seeds 1-3
+# 6. beyond the paper: FCDL with k-means codebook initialisation and with dead-code revival
 run --rules full_fork --methods fcdl_kmeans,fcdl_revive --seeds 1-3
-# 6. GNN at a reduced budget: at the paper's sizes one update takes 1.31 s and one CEM roll-out
+# 7. GNN at a reduced budget: at the paper's sizes one update takes 1.31 s and one CEM roll-out
 #    of 640 candidates 0.17 s (x 5 iterations) on one core here (benchmarks/results/models.json),
 #    ~2.2 s per loop step, so the full budget would need ~9 h per run; 9,000 loop steps
 #    (~5 h) is the largest that fits the ~6 h a run may take. Its table (docs/results.md,

@@ -153,10 +153,15 @@ def test_magnetic_preset_and_model_defaults() -> None:
     assert cfg["env"]["test_tasks"] == ["test"] and cfg["train"]["total_steps"] == 5000
     assert cfg["model"]["config"] == {
         "normalize": True,
+        "head_dims": [128, 128, 128, 128],  # Table 6: 5 hidden layers on Magnetic
         "learn_upper": True,
         "learn_action": True,
         "reg_coef": 0.1,
     }
+    mlp = load_config(None, ["env.name=magnetic", "model.name=mlp"])["model"]["config"]
+    assert mlp["hidden_dims"] == [512, 512, 512, 512]
+    cdl = load_config(None, ["env.name=magnetic", "model.name=cdl"])["model"]["config"]
+    assert cdl["cmi_tau"] == 0.99
     # explicit keys win over the preset and the model defaults
     cfg = load_config(
         None, ["env.name=magnetic", "cem.horizon=2", "model.config={normalize: false}"]

@@ -90,14 +90,16 @@ def test_magnetic_resume_matches_an_uninterrupted_run(tmp_path):
 
 def test_magnetic_model_defaults_are_overridable():
     cfg = apply_env_defaults(resolve_config(None, []), "magnetic", "ncd")
-    magnetic = {"learn_upper": True, "learn_action": True, "normalize": True, "reg_coef": 0.1}
+    magnetic = {"learn_upper": True, "learn_action": True, "normalize": True, "reg_coef": 0.1,
+                "head_dims": [128, 128, 128, 128]}  # fmt: skip
     assert cfg["model"] == magnetic
     cfg = resolve_config(None, ["model.learn_upper=false", "model.normalize=false"])
     cfg = apply_env_defaults(cfg, "magnetic", "fcdl")
     assert cfg["model"] == {**magnetic, "learn_upper": False, "normalize": False}
     assert apply_env_defaults(resolve_config(None, []), "chemical", "fcdl")["model"] == {}
     assert apply_env_defaults(resolve_config(None, []), "magnetic", "mlp")["model"] == {
-        "normalize": True
+        "normalize": True,
+        "hidden_dims": [512, 512, 512, 512],
     }
 
 

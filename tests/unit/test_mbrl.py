@@ -243,6 +243,12 @@ def test_grader_discovers_in_the_loop_and_resumes_exactly(tmp_path: Path) -> Non
     train(load_config(None, [*grader, "train.total_steps=100"]), full)
     model = final_model(full)
     assert int(model.discoveries) == 4  # 8 episodes of 2 envs, one discovery per 2 episodes
+    # every evaluation records the discovered graph against the true global graph
+    evals = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
+    g = [e["model"]["global_graph"] for e in evals if e["kind"] == "eval" and e["model"]][-1]
+    edges = torch.tensor([[c == "1" for c in row] for row in g["edges"]])
+    assert torch.equal(edges, model.edges)
+    assert g["shd"] == g["missing"] + g["extra"]
     part = tmp_path / "part"
     train(load_config(None, [*grader, "train.total_steps=75"]), part)
     train(load_config(None, [*grader, "train.total_steps=100"]), part, resume=True)
@@ -291,6 +297,12 @@ def test_every_model_learns_in_the_loop(name: str, tmp_path: Path) -> None:
         if p.is_floating_point()
     ]
     assert moved and sum(moved) >= len(moved) // 2
+    evals = [json.loads(x) for x in (tmp_path / name / "metrics.jsonl").read_text().splitlines()]
+    found = [e["model"].get("global_graph") for e in evals if e["kind"] == "eval" and e["model"]]
+    if name == "oracle":  # one graph for every sample: the true global graph
+        assert found and all(g["shd"] == 0 and g["missing"] == g["extra"] == 0 for g in found)
+    else:  # local graphs (FCDL, NCD) or none (MLP, Modular, NPS, GNN)
+        assert found and all(g is None for g in found)
 
 
 OVERLAP_MODELS = {

@@ -141,7 +141,26 @@ class ChemicalTask:
         graphs = M.graph_metrics(model, tr, self.spec)
         if graphs is not None:
             out["shd"] = {k: v.get("mean") for k, v in graphs.items() if isinstance(v, dict)}
+        found = self.global_graph_record(model)
+        if found is not None:
+            out["global_graph"] = found
         return out
+
+    def global_graph_record(self, model: Any) -> dict[str, Any] | None:
+        """A model's one graph for every sample (Oracle, CDL, GRADER: ``model.graph()``) against
+        the true global graph: its rows as "0"/"1" strings, SHD over every entry, and the
+        missing and extra edges. None for models without one graph (FCDL, NCD, MLP, ...)."""
+        truth = self.spec.global_graph
+        if truth is None or not callable(getattr(model, "graph", None)):
+            return None
+        g = _np(model.graph()).astype(bool)
+        t = np.asarray(truth, bool)
+        return {
+            "edges": ["".join("01"[int(v)] for v in row) for row in g],
+            "shd": int((g != t).sum()),
+            "missing": int((t & ~g).sum()),
+            "extra": int((g & ~t).sum()),
+        }
 
     @staticmethod
     def model_row(model_eval: Mapping[str, Any]) -> dict[str, Any]:

@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>fcdl_msgs</exec_depend>
+  <depend>diagnostic_msgs</depend>
   <exec_depend>fcdl_sim</exec_depend>
   <exec_depend>fcdl_model</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -10,6 +10,8 @@ model_node:
     device: cpu
     torch_threads: 1         # 0: torch default
     publish_lcg: true
+    publish_lcg_image: true  # /lcg/image with every /lcg; /lcg/codes/image (latched)
+    diagnostics_period: 1.0  # seconds between /diagnostics arrays (0.0: off)
     rollout_memo: true       # reuse next states of rows seen by earlier /rollout calls (exact)
     min_lcg_subscribers: 0   # queue /lcg until this many readers matched (recorder: 1)
     queue_depth: 1000        # /state and /action subscription depth

@@ -15,10 +15,18 @@ Robustness: a checkpoint whose spec differs from the live ``/env_spec`` stops th
 exit code 2 naming ``checkpoint``; requests above ``max_request_rows`` sample-steps are
 refused with the limit in the message (and the heap is trimmed after a large one); the
 services' request queues hold ``service_queue_depth`` requests so a burst is answered in full.
+
+Beside ``/lcg``: ``/lcg/image`` (``sensor_msgs/Image``, latched, same header as the ``/lcg``
+message it shows; ``fcdl_sim.ros.lcg_image`` layout) with every ``/lcg`` message, and
+``/lcg/codes/image`` (latched) with the decoded graph of every code of a codebook model,
+when the model is ready and again after online updates (``publish_lcg_image``);
+``/diagnostics`` every ``diagnostics_period`` s (``DIAGNOSTIC_KEYS["model_node"]``). Their
+errors are logged and counted and never stop serving.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import OrderedDict
 from pathlib import Path
@@ -37,10 +45,24 @@ from fcdl_sim.ros.convert import (
     spec_from_msg,
     state_from_msg,
 )
+from fcdl_sim.ros.diagnostics import DiagnosticsTimer
+from fcdl_sim.ros.health import (
+    DIAGNOSTICS_CHECK,
+    DIAGNOSTICS_PERIOD,
+    OK,
+    WARN,
+    Health,
+    RateMeter,
+    Window,
+    histogram_text,
+)
+from fcdl_sim.ros.image_msgs import image_msg
+from fcdl_sim.ros.lcg_image import render, render_mosaic
 from fcdl_sim.ros.node_utils import FatalError, ParameterError, declare, run_node
 from fcdl_sim.ros.topics import QosSpec
 from fcdl_sim.spec import FactoredSpec
 from rclpy.node import Node
+from sensor_msgs.msg import Image
 
 from fcdl_model import MODEL_NAMES
 from fcdl_model.ros import serve
@@ -55,6 +77,7 @@ DEFAULTS = {
     "device": "cpu",
     "torch_threads": 1,
     "publish_lcg": True,
+    "publish_lcg_image": True,  # /lcg/image with every /lcg, /lcg/codes/image (latched)
     "rollout_memo": True,
     "online_learning": False,
     "batch_size": 32,
@@ -68,6 +91,7 @@ DEFAULTS = {
     "min_lcg_subscribers": 0,
     "max_request_rows": serve.MAX_ROWS,
     "service_queue_depth": 1000,
+    "diagnostics_period": DIAGNOSTICS_PERIOD,  # seconds between /diagnostics (0: off)
 }
 CHECKS = {
     "model": (lambda v: v in MODEL_NAMES, f"one of {MODEL_NAMES}"),
@@ -87,6 +111,7 @@ CHECKS = {
     "min_lcg_subscribers": (lambda v: v >= 0, ">= 0"),
     "max_request_rows": (lambda v: 1 <= v <= 1 << 16, "in [1, 65536] sample-steps"),
     "service_queue_depth": (lambda v: v >= 1, ">= 1"),
+    "diagnostics_period": DIAGNOSTICS_CHECK,
 }
 
 
@@ -142,6 +167,15 @@ def _check_writable(path: str) -> None:
         raise ParameterError(f"parameter 'checkpoint_out': cannot write {path!r}: {exc}") from None
 
 
+def file_sha256(path: str) -> str:
+    """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def atomic_save(model, path: Path) -> None:
     """Write a checkpoint (``fcdl_model.checkpoint.save_checkpoint`` writes atomically)."""
     from fcdl_model.checkpoint import save_checkpoint
@@ -183,6 +217,14 @@ class ModelNode(Node):
         self.published = 0
         self.requests = {"predict": 0, "rollout": 0, "rejected": 0}
         self.rollout_seconds = 0.0  # time inside the /rollout callback (parse, model, reply)
+        self.inputs_dropped = 0  # malformed /state, /action, /env_spec messages
+        self.image_errors = 0
+        self.image_pubs: tuple | None = None  # (/lcg/image, /lcg/codes/image) publishers
+        self.checkpoint_sha256 = ""
+        self._rollout_window = Window()
+        self._lcg_rate, self._rollout_rate = RateMeter(), RateMeter()
+        self._warned = (0, 0)  # (rejected, dropped) at the last diagnostics
+        self._codes_image_updates = -1  # online updates when /lcg/codes/image was published
         self.rng = np.random.default_rng(int(p["model_seed"]))
         self.buffer: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.updates = 0
@@ -194,7 +236,13 @@ class ModelNode(Node):
             self._build(spec_for_env(p["env"], p["task"]))
         depth = QosSpec(depth=int(p["queue_depth"]))
         self.lcg_pub = self.create_publisher(LocalCausalGraph, "/lcg", fq.LATCHED)
-        self._lcg_queue: list[LocalCausalGraph] = []
+        if p["publish_lcg_image"]:
+            self.image_pubs = (
+                self.create_publisher(Image, "/lcg/image", fq.topic_qos("/lcg/image")),
+                self.create_publisher(Image, "/lcg/codes/image", fq.topic_qos("/lcg/codes/image")),
+            )
+        # (/lcg, /lcg/image or None) pairs waiting for the min_lcg_subscribers gate
+        self._lcg_queue: list[tuple[LocalCausalGraph, Image | None]] = []
         self._flush_timer = (
             self.create_timer(0.05, self._flush_lcg) if int(p["min_lcg_subscribers"]) > 0 else None
         )
@@ -207,6 +255,13 @@ class ModelNode(Node):
         self.create_service(Rollout, "/rollout", self._on_rollout, qos_profile=srv_qos)
         self._lcg_started = False
         self.create_timer(0.5, self._maybe_trim)
+        self.diagnostics = DiagnosticsTimer(
+            self, "model_node", self.health, float(p["diagnostics_period"])
+        )
+        if self.image_pubs is not None:
+            self._publish_code_graphs()
+            if p["online_learning"]:  # the codes' graphs change with the weights
+                self.create_timer(1.0, self._publish_code_graphs)
         if self.model is None:
             self.get_logger().info("waiting for /env_spec to build an untrained model")
 
@@ -220,6 +275,7 @@ class ModelNode(Node):
             raise ParameterError(f"parameter 'checkpoint': cannot load {path!r}: {exc}") from None
         if isinstance(model, tuple):  # (model, extra) style
             model = model[0]
+        self.checkpoint_sha256 = file_sha256(path)
         self._install(model)
         self.get_logger().info(f"loaded {model.name} checkpoint {path}")
 
@@ -228,6 +284,7 @@ class ModelNode(Node):
 
         model = build_model(self.p["model"], spec, device=self.device, seed=self.p["model_seed"])
         self._install(model)
+        self._publish_code_graphs()
         self.get_logger().info(f"built an untrained {self.p['model']} model for {spec.env}")
 
     def _install(self, model) -> None:
@@ -249,6 +306,7 @@ class ModelNode(Node):
         try:
             spec = spec_from_msg(msg)
         except MessageError as exc:
+            self.inputs_dropped += 1
             self.get_logger().error(f"dropping malformed env spec: {exc}")
             return
         if self.model is None:
@@ -312,7 +370,9 @@ class ModelNode(Node):
         response.states = as_array(ans.states, np.float32)
         response.codes = as_array(ans.codes, np.int32)
         response.adjacency = ans.adjacency.tolist()
-        self.rollout_seconds += time.perf_counter() - t0
+        spent = time.perf_counter() - t0
+        self.rollout_seconds += spent
+        self._rollout_window.add(spent)
         return response
 
     # ----------------------------------------------------------------- observations
@@ -330,6 +390,7 @@ class ModelNode(Node):
         try:
             rec = state_from_msg(msg, self.spec)
         except MessageError as exc:
+            self.inputs_dropped += 1
             self.get_logger().error(f"dropping malformed state: {exc}")
             return
         key = (rec.episode, rec.step)
@@ -345,6 +406,7 @@ class ModelNode(Node):
         try:
             flat = action_from_msg(msg, self.spec)
         except MessageError as exc:
+            self.inputs_dropped += 1
             self.get_logger().error(f"dropping malformed action: {exc}")
             return
         key = (int(msg.episode), int(msg.step))
@@ -400,8 +462,46 @@ class ModelNode(Node):
         )
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = "model"
-        self._lcg_queue.append(msg)
+        self._lcg_queue.append((msg, self._graph_image(adj[0].cpu().numpy(), msg)))
         self._flush_lcg()
+
+    def _graph_image(self, adjacency: np.ndarray, lcg: LocalCausalGraph) -> Image | None:
+        """The ``/lcg/image`` of one graph, with the header of its ``/lcg`` message."""
+        if self.image_pubs is None:
+            return None
+        try:
+            img = image_msg(render(adjacency))
+        except (ValueError, TypeError) as exc:  # a viewer topic must never stop /lcg
+            self.image_errors += 1
+            self.get_logger().error(f"/lcg/image not built: {exc}", throttle_duration_sec=10.0)
+            return None
+        img.header = lcg.header
+        return img
+
+    def _publish_code_graphs(self) -> None:
+        """``/lcg/codes/image``: the decoded graph of every code (codebook models only),
+        published when the model is ready and again when online updates changed it."""
+        if self.image_pubs is None or self.model is None or self.codebook_size < 1:
+            return
+        if self.updates == self._codes_image_updates:
+            return
+        try:
+            from fcdl_model.metrics import code_graphs
+
+            graphs = code_graphs(self.model)
+            if graphs is None:
+                return
+            img = image_msg(render_mosaic(graphs))
+        except (ValueError, TypeError, RuntimeError) as exc:
+            self.image_errors += 1
+            self.get_logger().error(
+                f"/lcg/codes/image not built: {exc}", throttle_duration_sec=10.0
+            )
+            return
+        img.header.stamp = self.get_clock().now().to_msg()
+        img.header.frame_id = "model"
+        self.image_pubs[1].publish(img)
+        self._codes_image_updates = self.updates
 
     def _flush_lcg(self) -> None:
         """Publish queued LCGs once ``min_lcg_subscribers`` readers matched (the recorder).
@@ -412,8 +512,11 @@ class ModelNode(Node):
                 return
             self._lcg_started = True
         while self._lcg_queue:
-            self.lcg_pub.publish(self._lcg_queue.pop(0))
+            lcg, image = self._lcg_queue.pop(0)
+            self.lcg_pub.publish(lcg)
             self.published += 1
+            if image is not None and self.image_pubs is not None:
+                self.image_pubs[0].publish(image)
         if self._flush_timer is not None:  # readers are there: no more polling
             self._flush_timer.cancel()
             self._flush_timer = None
@@ -444,6 +547,43 @@ class ModelNode(Node):
         if every and self.updates % every == 0:
             atomic_save(self.model, Path(self.p["checkpoint_out"]))
             self.get_logger().info(f"checkpoint after {self.updates} updates")
+
+    def health(self) -> Health:
+        """The values of ``/diagnostics`` (``DIAGNOSTIC_KEYS["model_node"]``)."""
+        memo = getattr(self.model, "rollout_memo", None)
+        seen = memo.hits + memo.misses if memo is not None else 0
+        _n, mean_s, max_s = self._rollout_window.take()
+        hist = self.histogram if self.histogram is not None else np.zeros(0, np.uint64)
+        rejected, dropped = self.requests["rejected"], self.inputs_dropped
+        fresh = (rejected - self._warned[0], dropped - self._warned[1])
+        self._warned = (rejected, dropped)
+        if self.model is None:
+            level, text = OK, "waiting for /env_spec to build the model"
+        elif any(fresh):
+            level, text = WARN, f"rejected {fresh[0]} request(s), dropped {fresh[1]} input(s)"
+        else:
+            level, text = OK, f"serving {self.model.name}"
+        return Health(level, text, {
+            "model": self.model.name if self.model is not None else "",
+            "checkpoint": self.p["checkpoint"],
+            "checkpoint_sha256": self.checkpoint_sha256,
+            "codebook_size": self.codebook_size,
+            "codes_used": int(np.count_nonzero(hist)),
+            "code_histogram": histogram_text(hist),
+            "lcgs_published": self.published,
+            "lcg_rate_hz": self._lcg_rate.rate(self.published),
+            "rollout_requests": self.requests["rollout"],
+            "rollout_rate_hz": self._rollout_rate.rate(self.requests["rollout"]),
+            "rollout_ms_mean": 1e3 * mean_s,
+            "rollout_ms_max": 1e3 * max_s,
+            "predict_requests": self.requests["predict"],
+            "requests_rejected": rejected,
+            "memo_hit_rate": memo.hits / seen if seen else None,
+            "online_learning": bool(self.p["online_learning"]),
+            "online_updates": self.updates,
+            "skipped_noisy": self.skipped_noisy,
+            "inputs_dropped": dropped,
+        })  # fmt: skip
 
     def close(self) -> None:
         if self.optimizer is not None and self.p["checkpoint_out"] and self.updates:

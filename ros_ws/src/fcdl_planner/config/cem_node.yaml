@@ -13,3 +13,4 @@ cem_node:
     wait_log_period: 2.0     # seconds between "waiting for the model" messages
     torch_threads: 1
     min_subscribers: 1       # answer once /action has this many readers
+    diagnostics_period: 1.0  # seconds between /diagnostics arrays (0.0: off)

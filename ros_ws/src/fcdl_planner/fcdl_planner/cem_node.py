@@ -13,6 +13,10 @@ once the first action is out, a reader that goes away (a stopped or killed recor
 logged and control goes on. ``horizon`` and ``num_candidates`` are checked at start against
 the model node's largest possible request, and a request refused for exceeding the running
 model node's ``max_request_rows`` stops this node with exit code 2 naming the parameter.
+
+``/diagnostics`` every ``diagnostics_period`` s (``DIAGNOSTIC_KEYS["cem_node"]``): plan rate
+and time, ``/rollout`` round trips, timeouts, failed plans, dropped inputs; its errors are
+logged and never stop planning.
 """
 
 from __future__ import annotations
@@ -36,6 +40,16 @@ from fcdl_sim.ros.convert import (
     spec_from_msg,
     state_from_msg,
 )
+from fcdl_sim.ros.diagnostics import DiagnosticsTimer
+from fcdl_sim.ros.health import (
+    DIAGNOSTICS_CHECK,
+    DIAGNOSTICS_PERIOD,
+    OK,
+    WARN,
+    Health,
+    RateMeter,
+    Window,
+)
 from fcdl_sim.ros.node_utils import ParameterError, declare, run_node, wait_future
 from fcdl_sim.ros.sim_core import SimConfig, SimCore
 from fcdl_sim.spec import FactoredSpec
@@ -57,6 +71,7 @@ DEFAULTS = {
     "wait_log_period": 2.0,
     "torch_threads": 1,
     "min_subscribers": 1,
+    "diagnostics_period": DIAGNOSTICS_PERIOD,  # seconds between /diagnostics (0: off)
 }
 #: The model node's largest configurable request (``max_request_rows`` <= 65,536).
 ROWS_CEILING = 1 << 16
@@ -71,6 +86,7 @@ CHECKS = {
     "wait_log_period": (lambda v: v > 0, "> 0 seconds"),
     "torch_threads": (lambda v: v >= 0, ">= 0 (0: torch default)"),
     "min_subscribers": (lambda v: v >= 0, ">= 0"),
+    "diagnostics_period": DIAGNOSTICS_CHECK,
 }
 
 
@@ -80,6 +96,10 @@ class ModelUnavailableError(RuntimeError):
 
 class RequestLimitError(ModelUnavailableError):
     """The model node refused a request for exceeding its size limits (not retryable)."""
+
+
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else 1e3 * seconds
 
 
 def plan_seed(seed: int, episode: int, step: int) -> int:
@@ -103,6 +123,8 @@ class ServiceRollout:
         self.node, self.client, self.spec, self.timeout = node, client, spec, timeout
         self.calls = 0
         self.seconds = 0.0  # time spent waiting for /rollout answers
+        self.timeouts = 0
+        self.window = Window()  # round trips of the current diagnostics period
 
     def __call__(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         B, H, _ = actions.shape
@@ -116,12 +138,15 @@ class ServiceRollout:
         t0 = time.perf_counter()
         future = self.client.call_async(req)
         done = wait_future(self.node.executor, future, self.timeout)
-        self.seconds += time.perf_counter() - t0
+        spent = time.perf_counter() - t0
+        self.seconds += spent
         if not done:
+            self.timeouts += 1
             self.client.remove_pending_request(future)
             raise ModelUnavailableError(f"/rollout timed out after {self.timeout} s")
         resp = future.result()
         self.calls += 1
+        self.window.add(spent)
         if resp is not None and not resp.success and "exceeds the limit" in resp.message:
             raise RequestLimitError(resp.message)
         if resp is None or not resp.success:
@@ -273,10 +298,18 @@ class CemNode(Node):
         self._early: FactoredState | None = None
         self.plans = 0
         self.plan_seconds = 0.0
+        self.plan_failures = 0  # plans retried (timeout, rejection, model gone mid-plan)
+        self.inputs_dropped = 0  # malformed /state, /env_spec messages
+        self._plan_window = Window()
+        self._plan_rate = RateMeter()
+        self._seen = (0, 0)  # (failures, dropped) at the last diagnostics
         self.client = self.create_client(Rollout, "/rollout")
         self.action_pub = self.create_publisher(ActionMsg, "/action", fq.STREAM)
         self.create_subscription(EnvSpec, "/env_spec", self._on_spec, fq.LATCHED)
         self.create_subscription(FactoredState, "/state", self._on_state, fq.STREAM)
+        self.diagnostics = DiagnosticsTimer(
+            self, "cem_node", self.health, float(p["diagnostics_period"])
+        )
         self.get_logger().info(
             f"CEM H={self.cfg.horizon} C={self.cfg.num_candidates} K={self.cfg.num_elites} "
             f"iters={self.cfg.num_iters} seed={self.seed} deterministic={self.deterministic}"
@@ -286,12 +319,17 @@ class CemNode(Node):
         try:
             spec = spec_from_msg(msg)
         except MessageError as exc:
+            self.inputs_dropped += 1
             self.get_logger().error(f"dropping malformed env spec: {exc}")
             return
         # a new spec (first one, or a task switch via /reset) rebuilds the planner; the match
         # set of the task comes with every state, so states need no matching spec
         self.spec, self.goal_width = spec, int(msg.goal_width)
+        old = self.agent.planner.rollout if self.agent is not None else None
         rollout = ServiceRollout(self, self.client, spec, self.timeout)
+        if isinstance(old, ServiceRollout):  # the counters run on across a task switch
+            rollout.calls, rollout.seconds = old.calls, old.seconds
+            rollout.timeouts, rollout.window = old.timeouts, old.window
         self.agent = Agent.build(spec, rollout, self.cfg, self.seed, self.deterministic)
         self.get_logger().info(f"env spec: {spec.env} task={spec.task}")
         if self._early is not None:
@@ -305,6 +343,7 @@ class CemNode(Node):
         try:
             rec = state_from_msg(msg, self.spec, self.goal_width)
         except MessageError as exc:
+            self.inputs_dropped += 1
             self.get_logger().error(f"dropping malformed state: {exc}")
             return
         if rec.done or (rec.episode, rec.step) == self.answered:
@@ -351,13 +390,16 @@ class CemNode(Node):
         try:
             t0 = time.perf_counter()
             act = agent.act(rec)
-            self.plan_seconds += time.perf_counter() - t0
+            spent = time.perf_counter() - t0
+            self.plan_seconds += spent
+            self._plan_window.add(spent)
         except RequestLimitError as exc:
             name = "horizon" if str(exc).startswith("horizon") else "num_candidates"
             raise ParameterError(
                 f"parameter '{name}': the model node refuses these plans: {exc}"
             ) from None
         except ModelUnavailableError as exc:
+            self.plan_failures += 1
             self.get_logger().warning(
                 f"plan for ({rec.episode}, {rec.step}) failed: {exc}; retrying",
                 throttle_duration_sec=self.wait_log_period,
@@ -384,6 +426,40 @@ class CemNode(Node):
         self.answered = (rec.episode, rec.step)
         if self.pending is rec:
             self.pending = None
+
+    def health(self) -> Health:
+        """The values of ``/diagnostics`` (``DIAGNOSTIC_KEYS["cem_node"]``)."""
+        rollout = self.agent.planner.rollout if self.agent is not None else None
+        window = getattr(rollout, "window", None)
+        _n, lat_mean, lat_max = window.take() if window is not None else (0, None, None)
+        _n, plan_mean, plan_max = self._plan_window.take()
+        fresh = (self.plan_failures - self._seen[0], self.inputs_dropped - self._seen[1])
+        self._seen = (self.plan_failures, self.inputs_dropped)
+        waiting = self.waiting_since is not None
+        if waiting:
+            level, text = WARN, "waiting for the /rollout service (model_node)"
+        elif any(fresh):
+            level, text = WARN, f"{fresh[0]} plan(s) retried, {fresh[1]} input(s) dropped"
+        elif self.agent is None:
+            level, text = OK, "waiting for /env_spec"
+        else:
+            level, text = OK, "planning"
+        return Health(level, text, {
+            "plans": self.plans,
+            "plan_rate_hz": self._plan_rate.rate(self.plans),
+            "plan_ms_mean": _ms(plan_mean),
+            "plan_ms_max": _ms(plan_max),
+            "rollout_calls": getattr(rollout, "calls", 0),
+            "rollout_latency_ms_mean": _ms(lat_mean),
+            "rollout_latency_ms_max": _ms(lat_max),
+            "rollout_timeouts": getattr(rollout, "timeouts", 0),
+            "plan_failures": self.plan_failures,
+            "waiting_for_model": waiting,
+            "inputs_dropped": self.inputs_dropped,
+            "horizon": self.cfg.horizon,
+            "num_candidates": self.cfg.num_candidates,
+            "num_iters": self.cfg.num_iters,
+        })  # fmt: skip
 
     def close(self) -> None:
         rollout = self.agent.planner.rollout if self.agent is not None else None

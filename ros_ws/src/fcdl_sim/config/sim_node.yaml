@@ -15,3 +15,5 @@ sim_node:
     min_subscribers: 1       # publish the first state once /state has this many readers
     frame_id: sim
     service_queue_depth: 1000 # /reset requests that may wait (rclpy default: 10)
+    publish_scene: true      # Magnetic: /scene/markers + /scene/poses with every state
+    diagnostics_period: 1.0  # seconds between /diagnostics arrays (0.0: off)

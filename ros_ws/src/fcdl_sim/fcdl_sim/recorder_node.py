@@ -8,6 +8,11 @@ a SIGKILL loses at most that much; recover the bag with ``reindex``), ``queue_de
 Subscriptions are raw (CDR bytes are written as received) with each topic's own QoS, so the
 latched topics are received even when published before the recorder started. The file is
 finished (summary + statistics, final ``metadata.yaml``) on SIGINT/SIGTERM.
+
+Every topic of the table is recorded by default, the standard ones (``/lcg/image``,
+``/scene/*``, ``/diagnostics``) included; a topic nobody publishes (``/scene/*`` on
+Chemical) is a channel without messages. The recorder's own ``/diagnostics``
+(``DIAGNOSTIC_KEYS["recorder"]``) go out every ``diagnostics_period`` s.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from rclpy.node import Node
 
 from fcdl_sim.ros import qos as fq
 from fcdl_sim.ros.bag import BagWriter, check_output_dir
+from fcdl_sim.ros.diagnostics import DiagnosticsTimer
+from fcdl_sim.ros.health import DIAGNOSTICS_CHECK, DIAGNOSTICS_PERIOD, OK, Health, RateMeter
 from fcdl_sim.ros.mcap_io import RosMcapWriter
 from fcdl_sim.ros.node_utils import ParameterError, declare, run_node
 from fcdl_sim.ros.topics import TOPICS, QosSpec
@@ -33,6 +40,7 @@ DEFAULTS = {
     "compression": "zstd",
     "queue_depth": 1000,
     "flush_period": 1.0,
+    "diagnostics_period": DIAGNOSTICS_PERIOD,  # seconds between /diagnostics (0: off)
 }
 CHECKS = {
     "layout": (lambda v: v in ("bag", "file"), "bag (rosbag2 directory) or file (one .mcap)"),
@@ -43,6 +51,7 @@ CHECKS = {
     "compression": (lambda v: v in ("zstd", "lz4", "none"), "zstd, lz4 or none"),
     "queue_depth": (lambda v: v >= 1, ">= 1"),
     "flush_period": (lambda v: 0.0 < v <= 60.0, "in (0, 60] seconds"),
+    "diagnostics_period": DIAGNOSTICS_CHECK,
 }
 
 
@@ -107,6 +116,11 @@ class RecorderNode(Node):
             self.writer.flush()  # the header is on disk before the first message
         # quiet periods too: whatever arrived is on disk within flush_period
         self._flush_timer = self.create_timer(self.flush_period / 2, self._flush)
+        self.topics = list(p["topics"])
+        self._rate = RateMeter()
+        self.diagnostics = DiagnosticsTimer(
+            self, "recorder", self.health, float(p["diagnostics_period"])
+        )
         self.get_logger().info(
             f"recording {p['topics']} to {self.path} (flushed every {self.flush_period:g} s)"
         )
@@ -126,6 +140,24 @@ class RecorderNode(Node):
         if now - self._last_flush >= self.flush_period:
             self._last_flush = now
             self.writer.flush()
+
+    def health(self) -> Health:
+        """The values of ``/diagnostics`` (``DIAGNOSTIC_KEYS["recorder"]``)."""
+        counts = dict(self.writer.counts)
+        total = sum(counts.values())
+        try:
+            size: int | None = os.path.getsize(self.writer.path)
+        except OSError:
+            size = None
+        return Health(OK, f"recording to {self.path}", {
+            "output": str(self.path),
+            "topics": self.topics,
+            "messages": total,
+            "message_rate_hz": self._rate.rate(total),
+            "messages_per_topic": " ".join(f"{t}={n}" for t, n in counts.items()),
+            "flushes": self.writer.flushes,
+            "file_bytes": size,
+        })  # fmt: skip
 
     def close(self) -> None:
         """Finish the bag (MCAP summary + statistics, final metadata.yaml)."""

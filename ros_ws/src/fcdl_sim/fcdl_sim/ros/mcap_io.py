@@ -156,6 +156,7 @@ class RosMcapWriter:
         self.counts: dict[str, int] = {}
         self.start_ns: int | None = None  # first and last log time (bag metadata)
         self.end_ns: int | None = None
+        self.flushes = 0  # finished, flushed chunks
         self._finished = False
 
     def add_topic(self, topic: str, type_name: str, qos: QosSpec) -> int:
@@ -197,6 +198,7 @@ class RosMcapWriter:
         if self._finished:
             return
         self._writer.flush()
+        self.flushes += 1
 
     def finish(self) -> None:
         """Write the summary (statistics, indexes) and close the file (idempotent)."""

@@ -32,6 +32,8 @@ class QosSpec:
 STREAM_QOS = QosSpec(depth=50)
 #: /lcg and /env_spec: latched (transient-local, depth 1).
 LATCHED_QOS = QosSpec(depth=1, transient_local=True)
+#: /diagnostics: reliable, volatile, a short queue (one array per node and second).
+DIAGNOSTICS_QOS = QosSpec(depth=10)
 
 
 @dataclass(frozen=True)
@@ -50,8 +52,17 @@ TOPICS: dict[str, TopicInfo] = {
         TopicInfo("/state", "fcdl_msgs/msg/FactoredState", STREAM_QOS),
         TopicInfo("/action", "fcdl_msgs/msg/Action", STREAM_QOS),
         TopicInfo("/lcg", "fcdl_msgs/msg/LocalCausalGraph", LATCHED_QOS),
+        # standard messages beside the custom ones (the custom ones stay the source of truth)
+        TopicInfo("/lcg/image", "sensor_msgs/msg/Image", LATCHED_QOS),
+        TopicInfo("/lcg/codes/image", "sensor_msgs/msg/Image", LATCHED_QOS),
+        TopicInfo("/scene/markers", "visualization_msgs/msg/MarkerArray", STREAM_QOS),
+        TopicInfo("/scene/poses", "geometry_msgs/msg/PoseArray", STREAM_QOS),
+        TopicInfo("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS),
     )
 }
+#: The fcdl_msgs topics of the node graph (what the recorder recorded before the standard
+#: topics were added; ``bench_ros`` records only these when the standard topics are off).
+CUSTOM_TOPICS = ("/env_spec", "/state", "/action", "/lcg")
 
 #: Services of the node graph and their ROS type names.
 SERVICES: dict[str, str] = {

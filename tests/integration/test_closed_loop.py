@@ -1,8 +1,11 @@
 """Closed loop over ROS (sim + model + cem + recorder processes) against the in-process
-evaluation with the same checkpoint and seeds, and the run's MCAP log."""
+evaluation with the same checkpoint and seeds, and the run's MCAP log: the custom topics,
+and beside them ``/lcg/image`` (the same graph as ``/lcg`` at every step),
+``/lcg/codes/image`` and every node's ``/diagnostics`` with the documented keys."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import signal
@@ -10,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rosgraph import Graph, load_model, require_workspace, ros_environment
 
@@ -98,29 +102,41 @@ def test_rewards_equal_in_process_evaluation(run, summary) -> None:
 
 
 def test_mcap_layout_and_qos_metadata(summary) -> None:
+    from fcdl_sim.ros.topics import TOPICS
+
     assert summary["profile"] == "ros2"
     assert summary["schemas"] == {
         "/env_spec": "fcdl_msgs/msg/EnvSpec",
         "/state": "fcdl_msgs/msg/FactoredState",
         "/action": "fcdl_msgs/msg/Action",
         "/lcg": "fcdl_msgs/msg/LocalCausalGraph",
+        "/lcg/image": "sensor_msgs/msg/Image",
+        "/lcg/codes/image": "sensor_msgs/msg/Image",
+        "/scene/markers": "visualization_msgs/msg/MarkerArray",
+        "/scene/poses": "geometry_msgs/msg/PoseArray",
+        "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     }
-    for topic, latched in (("/env_spec", True), ("/lcg", True), ("/state", False),
-                           ("/action", False)):  # fmt: skip
+    latched = {"/env_spec", "/lcg", "/lcg/image", "/lcg/codes/image"}
+    for topic in TOPICS:
         (qos,) = summary["qos"][topic]
         assert qos["reliability"] == "reliable"
         assert qos["history"] == "keep_last"
-        assert qos["durability"] == ("transient_local" if latched else "volatile")
-        if latched:
+        assert qos["durability"] == ("transient_local" if topic in latched else "volatile")
+        if topic in latched:
             assert qos["depth"] == 1
         assert summary["type_hash"][topic].startswith("RIHS01_")
 
 
 def test_mcap_counts_match_published(run, summary) -> None:
     steps = EPISODES * 25
-    expected = {"/env_spec": 1, "/state": steps + EPISODES, "/action": steps, "/lcg": steps}
-    assert summary["counts"] == expected
-    assert summary["statistics"] == expected  # the summary's Statistics record
+    expected = {"/env_spec": 1, "/state": steps + EPISODES, "/action": steps, "/lcg": steps,
+                "/lcg/image": steps, "/lcg/codes/image": 1}  # fmt: skip
+    counts = dict(summary["counts"])
+    assert counts.pop("/diagnostics") >= 4  # every node at ~1 Hz (asserted per node below)
+    assert counts == expected
+    # the summary's Statistics record; Chemical has no /scene: channels without messages
+    assert summary["statistics"] == {**summary["counts"], "/scene/markers": 0,
+                                     "/scene/poses": 0}  # fmt: skip
     logs = run["logs"]
     published_states = int(re.search(r"published (\d+) states", logs["sim_node"]).group(1))
     published_actions = int(re.search(r"published (\d+) actions", logs["cem_node"]).group(1))
@@ -129,3 +145,70 @@ def test_mcap_counts_match_published(run, summary) -> None:
         expected["/state"], expected["/action"], expected["/lcg"],
     )  # fmt: skip
     assert all(0 <= c < 8 for c in summary["codes"])  # TINY_FCDL codebook_size
+
+
+@pytest.fixture(scope="module")
+def decoded(run) -> dict[str, list]:
+    """Every recorded message by topic (mcap_ros2 decoding)."""
+    from fcdl_sim.ros.mcap_io import iter_decoded
+
+    out: dict[str, list] = {}
+    for topic, msg in iter_decoded(run["mcap"]):
+        out.setdefault(topic, []).append(msg)
+    return out
+
+
+def _stamp(msg) -> tuple[int, int]:  # noqa: ANN001
+    return (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))
+
+
+def test_lcg_image_shows_the_lcg_of_every_step(run, decoded) -> None:
+    from fcdl_model.metrics import code_graphs
+    from fcdl_sim.ros.convert import lcg_adjacency
+    from fcdl_sim.ros.lcg_image import decode, pixels_of, read_mosaic
+
+    lcgs, images = decoded["/lcg"], decoded["/lcg/image"]
+    by_stamp = {_stamp(m): m for m in images}
+    assert len(by_stamp) == len(images) == len(lcgs) == EPISODES * 25
+    for lcg in lcgs:  # the image with the header of each /lcg message decodes to its graph
+        image = by_stamp[_stamp(lcg)]
+        assert image.header.frame_id == lcg.header.frame_id == "model"
+        assert np.array_equal(decode(image), lcg_adjacency(lcg)), (lcg.episode, lcg.step)
+    assert len({decode(m).tobytes() for m in images}) >= 2  # more than one graph is shown
+
+    (codes_image,) = decoded["/lcg/codes/image"]
+    graphs = code_graphs(load_model(run["checkpoint"]))
+    shown = read_mosaic(pixels_of(codes_image), count=len(graphs))
+    assert np.array_equal(shown, graphs)
+    for lcg in lcgs:  # FCDL: the graph of a step is the graph of its code
+        assert np.array_equal(shown[lcg.code], lcg_adjacency(lcg))
+
+
+def test_diagnostics_carry_the_documented_keys(run, decoded) -> None:
+    from fcdl_sim.ros.health import DIAGNOSTIC_KEYS, STATUS_NAMES
+
+    by_node: dict[str, list[dict[str, str]]] = {n: [] for n in DIAGNOSTIC_KEYS}
+    names = {v: k for k, v in STATUS_NAMES.items()}
+    for array in decoded["/diagnostics"]:
+        for status in array.status:
+            values = [(kv.key, kv.value) for kv in status.values]
+            assert [k for k, _ in values] == list(DIAGNOSTIC_KEYS[names[status.name]])
+            assert status.hardware_id == "fcdl" and status.level in (0, 1)
+            by_node[names[status.name]].append(dict(values))
+    assert all(by_node.values()), {n: len(v) for n, v in by_node.items()}
+    steps = EPISODES * 25
+    sim = by_node["sim_node"][-1]  # published when the last episode ended
+    assert (sim["env"], sim["task"], sim["episodes_finished"]) == ("chemical", "test1", "2")
+    assert int(sim["states_published"]) == steps + EPISODES
+    assert (sim["actions_dropped"], sim["resets_served"]) == ("0", "0")
+    model = by_node["model_node"][-1]
+    assert (model["model"], model["checkpoint"]) == ("fcdl", str(run["checkpoint"]))
+    digest = hashlib.sha256(Path(run["checkpoint"]).read_bytes()).hexdigest()
+    assert model["checkpoint_sha256"] == digest
+    assert (model["codebook_size"], model["online_learning"]) == ("8", "false")
+    assert int(model["rollout_requests"]) >= 1 and model["inputs_dropped"] == "0"
+    cem = by_node["cem_node"][-1]
+    assert (cem["horizon"], cem["num_candidates"], cem["num_iters"]) == ("3", "64", "5")
+    assert cem["rollout_timeouts"] == "0" and cem["waiting_for_model"] == "false"
+    rec = by_node["recorder"][-1]
+    assert rec["output"] == str(run["mcap"]) and int(rec["messages"]) > steps

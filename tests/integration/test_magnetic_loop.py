@@ -1,5 +1,6 @@
 """sim_node serves Magnetic (``env:=magnetic``, raw-MuJoCo backend): the closed loop over ROS
-with continuous actions returns the same episode rewards as the in-process loop."""
+with continuous actions returns the same episode rewards as the in-process loop, and the
+recorded ``/scene/markers`` and ``/scene/poses`` show the recorded state of every step."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rosgraph import Graph, load_model, require_workspace, ros_environment
 
@@ -44,14 +46,17 @@ def test_magnetic_closed_loop_equals_in_process(tmp_path: Path) -> None:
     with ros_environment(tmp_path / "ros_log") as env:
         g = Graph(env, tmp_path)
         try:
+            bag = tmp_path / "magnetic_run"
+            g.start("recorder", {"output": str(bag)})
             g.start("model_node", {"checkpoint": str(ckpt)})
-            g.start("cem_node", {"seed": CEM_SEED, "min_subscribers": 2, **CEM})
-            sim = g.start("sim_node", {**SIM, "max_episodes": EPISODES, "min_subscribers": 2})
+            g.start("cem_node", {"seed": CEM_SEED, "min_subscribers": 3, **CEM})
+            sim = g.start("sim_node", {**SIM, "max_episodes": EPISODES, "min_subscribers": 3})
             try:
                 sim.wait(timeout=120)
             except subprocess.TimeoutExpired:
                 pytest.fail("sim_node did not finish its Magnetic episodes in 120 s\n" + g.dump())
             assert sim.returncode == 0, g.dump()
+            assert g.stop("recorder") == 0, g.dump()
             log = g.log("sim_node")
         finally:
             g.close()
@@ -74,3 +79,44 @@ def test_magnetic_closed_loop_equals_in_process(tmp_path: Path) -> None:
     assert len(ros_returns) == EPISODES
     assert ros_returns == pytest.approx(returns, abs=1e-3)
     assert all(0.0 <= r <= SIM["max_steps"] for r in returns)
+
+    _check_scene(bag)
+
+
+def _check_scene(bag: Path) -> None:
+    """Every recorded state has markers and poses (same stamp) that place the ball, the box
+    and the end-effector where the state says, in its colours, with the magnet arrow
+    exactly when both objects are red."""
+    from fcdl_sim.magnetic import scene
+    from fcdl_sim.ros.mcap_io import iter_decoded
+
+    got: dict[str, dict] = {"/state": {}, "/scene/markers": {}, "/scene/poses": {}}
+    for topic, msg in iter_decoded(bag, topics=list(got)):
+        header = msg.markers[0].header if topic == "/scene/markers" else msg.header
+        got[topic][(header.stamp.sec, header.stamp.nanosec)] = msg
+    states = got["/state"]
+    assert len(states) == EPISODES * (SIM["max_steps"] + 1)
+    assert set(got["/scene/markers"]) == set(got["/scene/poses"]) == set(states)
+    for stamp, state in states.items():
+        s = np.asarray(state.state, dtype=np.float64)
+        markers = {m.id: m for m in got["/scene/markers"][stamp].markers}
+        poses = got["/scene/poses"][stamp]
+        assert poses.header.frame_id == markers[0].header.frame_id == "sim"
+        top = scene.TABLE_TOP_Z
+        expected = [(*s[2:4], top + scene.BALL_RADIUS), (*s[6:8], top + scene.BOX_HALF_SIZE),
+                    tuple(s[8:11])]  # fmt: skip
+        for pose, xyz, marker_id in zip(poses.poses, expected, (0, 1, 2)):
+            p = (pose.position.x, pose.position.y, pose.position.z)
+            assert p == pytest.approx(xyz, abs=1e-6)
+            m = markers[marker_id].pose.position
+            assert (m.x, m.y, m.z) == pytest.approx(xyz, abs=1e-6)
+        ball_red, box_red = s[0] > s[1], s[4] > s[5]
+        for marker_id, red in ((0, ball_red), (1, box_red)):
+            c = markers[marker_id].color
+            want = scene.COLOUR_RGBA[scene.RED if red else scene.BLACK]
+            assert (c.r, c.g, c.b, c.a) == pytest.approx(want, abs=1e-6)
+        arrow = markers[4]
+        assert arrow.action == (0 if ball_red and box_red else 2)  # ADD / DELETE
+        if ball_red and box_red:
+            tip = arrow.points[1]
+            assert (tip.x, tip.y) == pytest.approx(tuple(s[6:8]), abs=1e-6)

@@ -146,10 +146,13 @@ def read_mosaic(pixels: np.ndarray, count: int, cell: int = CELL) -> np.ndarray:
     if rem_h or rem_w or th < 1 or tw < 1:
         raise ValueError(f"a {img.shape[0]} x {img.shape[1]} image is no mosaic of {count} tiles")
     out = []
-    for k in range(count):
+    for k in range(across * down):
         y, x = divmod(k, across)
-        out.append(read(img[y * (th + GAP) : y * (th + GAP) + th,
-                            x * (tw + GAP) : x * (tw + GAP) + tw], cell))  # fmt: skip
+        tile = img[y * (th + GAP) : y * (th + GAP) + th, x * (tw + GAP) : x * (tw + GAP) + tw]
+        if k < count:
+            out.append(read(tile, cell))
+        elif not np.all(tile == np.array(GAP_COLOUR, np.uint8)):
+            raise ValueError(f"tile {k} of a mosaic of {count} tiles is not empty")
     return np.stack(out)
 
 

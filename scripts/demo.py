@@ -8,8 +8,9 @@
    ``runs/demo/<key>/checkpoint.pt`` (also copied to ``runs/demo/model.pt``);
 2. starts recorder, model_node, cem_node and sim_node as processes on a free ROS domain and
    runs ``--episodes`` episodes, printing each episode's reward as it ends;
-3. prints the MCAP path, draws the code-usage histogram and per-code LCGs from it, and
-   tells how to echo ``/lcg`` and plot the run yourself.
+3. prints the MCAP path, draws the code-usage histogram and per-code LCGs from it, writes
+   the recorded ``/lcg/image`` of the last step (and ``/lcg/codes/image``) as PNGs with
+   the message's pixels, and prints the ``ros2`` commands to look at the run.
 
 Options: ``--episodes 3 --task train|test1|test2|test3 --updates 200 --transitions 10000
 --batch-size 64 --seed 1 --checkpoint PATH`` (skip training) ``--retrain``.
@@ -185,15 +186,22 @@ def main(argv: list[str] | None = None) -> int:
     s = summarize(mcap)
     print(f"[demo] episode rewards (from the MCAP): {[round(r, 3) for r in s['returns']]}")
     print(f"[demo] recorded {mcap}  ({s['counts']})")
-    files = plot_run(mcap, mcap.with_name(mcap.stem + "_plots"))
+    from fcdl_model.tools.lcg_png import write_pngs
+
+    plots = mcap.with_name(mcap.stem + "_plots")
+    files = plot_run(mcap, plots)
     for name, path in files.items():
         print(f"[demo] {name}: {path}")
+    for topic, path in write_pngs(mcap, plots).items():
+        print(f"[demo] {topic} (as recorded): {path}")
     rel = os.path.relpath(mcap, Path.cwd())
     print("\nLook at the run (in a shell: source scripts/env.sh):")
     print(f"  what was recorded:  ros2 bag info {rel}")
     print(f"  replay it:          ros2 bag play {rel}")
     print("  the LCG, live:      ros2 topic echo /lcg --once   (while it plays)")
+    print("  as an image:        ros2 topic echo /lcg/image --once --no-arr  (any image viewer)")
     print("  the state's rate:   ros2 topic hz /state          (while it plays)")
+    print("  node health:        ros2 topic echo /diagnostics  (while the graph runs)")
     print(f"  plot the run:       ros2 run fcdl_model plot_run {rel}")
     print(
         "  run it again:       python -m fcdl_sim.tools.launch_graph --episodes 3 "

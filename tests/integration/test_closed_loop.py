@@ -212,3 +212,17 @@ def test_diagnostics_carry_the_documented_keys(run, decoded) -> None:
     assert cem["rollout_timeouts"] == "0" and cem["waiting_for_model"] == "false"
     rec = by_node["recorder"][-1]
     assert rec["output"] == str(run["mcap"]) and int(rec["messages"]) > steps
+
+
+def test_demo_png_holds_the_pixels_of_the_last_lcg_image(run, decoded, tmp_path) -> None:
+    import matplotlib.image as mpimg
+    from fcdl_model.tools.lcg_png import write_pngs
+    from fcdl_sim.ros.lcg_image import pixels_of
+
+    written = write_pngs(run["mcap"], tmp_path)
+    names = {"/lcg/image": "lcg_last_step.png", "/lcg/codes/image": "lcg_codes.png"}
+    for topic, name in names.items():
+        assert written[topic] == tmp_path / name
+        png = np.round(mpimg.imread(written[topic]) * 255).astype(np.uint8)
+        assert np.array_equal(png[..., :3], pixels_of(decoded[topic][-1]))
+        assert np.all(png[..., 3] == 255)

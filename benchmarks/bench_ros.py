@@ -17,6 +17,14 @@ weights, but how many rows the roll-out memo (``fcdl_model.rollout_memo``, on un
 ``--no-memo``) can reuse depends on the predictions, so ``--trained CKPT`` adds a trained
 model to the closed-loop runs. The machine is shared, so the load average is recorded next
 to the numbers.
+
+``--compare-std-topics`` measures instead what the standard topics cost (``/lcg/image``,
+``/lcg/codes/image``, every node's ``/diagnostics``, all recorded): closed-loop runs over ROS
+with them on (the default) and off (model_node ``publish_lcg_image:=false``, every node
+``diagnostics_period:=0.0``, the recorder on the four fcdl topics only), alternating on/off
+``--repeats`` times per model, and writes ``benchmarks/results/ros_std_topics.json`` with
+the rates, the on/off ratio of every pair and of the medians. ``--no-std-topics`` runs the
+ordinary benchmark with them off.
 """
 
 from __future__ import annotations
@@ -78,21 +86,29 @@ def ros_rate(
     dedup: bool = False,
     threads: int = 1,
     memo: bool = True,
+    std_topics: bool = True,
 ) -> dict:
     from fcdl_sim.ros.mcap_io import iter_decoded
+    from fcdl_sim.ros.topics import CUSTOM_TOPICS
     from fcdl_sim.tools.launch_graph import Graph
+
+    off = {} if std_topics else {"diagnostics_period": "0.0"}
 
     # a fresh bag directory per run (the recorder refuses a non-empty one)
     mcap = tmp / f"{ckpt.stem}_{time.strftime('%H%M%S')}_{time.perf_counter_ns()}"
     g = Graph(log_dir=tmp / f"{ckpt.stem}_logs", env=env)
     try:
-        g.start("recorder", {"output": str(mcap)})
+        topics = {} if std_topics else {"topics": "[" + ",".join(CUSTOM_TOPICS) + "]"}
+        g.start("recorder", {"output": str(mcap), **topics, **off})
         g.start("model_node", {"checkpoint": str(ckpt), "min_lcg_subscribers": "1",
                                "torch_threads": str(threads),
-                               "rollout_memo": "true" if memo else "false"})  # fmt: skip
-        g.start("cem_node", {"min_subscribers": "3", "dedup": "true" if dedup else "false"})
+                               "rollout_memo": "true" if memo else "false",
+                               "publish_lcg_image": "true" if std_topics else "false",
+                               **off})  # fmt: skip
+        g.start("cem_node", {"min_subscribers": "3", "dedup": "true" if dedup else "false",
+                             **off})  # fmt: skip
         sim = g.start("sim_node", {"max_episodes": str(episodes), "min_subscribers": "3",
-                                   "seed": "1"})  # fmt: skip
+                                   "seed": "1", **off})  # fmt: skip
         sim.wait(timeout=180)
     finally:
         g.stop_all(["sim_node", "cem_node", "model_node", "recorder"])
@@ -100,7 +116,9 @@ def ros_rate(
              for t, m in iter_decoded(mcap, topics=["/state"])]  # fmt: skip
     steps = len(times) - episodes  # transitions (reset states are not steps)
     dt = times[-1] - times[0]
-    return {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2)}
+    recorded = sorted({t for t, _ in iter_decoded(mcap)})
+    return {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2),
+            "recorded_topics": recorded}  # fmt: skip
 
 
 def rollout_latency(ckpt: Path, calls: int, tmp: Path, env: dict, memo: bool = True) -> dict:
@@ -178,12 +196,49 @@ def _median_run(runs: list[dict]) -> dict:
     return out
 
 
+def compare_std_topics(models: list[tuple[str, Path]], args: argparse.Namespace, tmp: Path,
+                       env: dict) -> dict:  # fmt: skip
+    """Closed-loop rate over ROS with the standard topics on and off, alternating."""
+    out: dict = {}
+    for name, ckpt in models:
+        runs: dict[str, list[dict]] = {"on": [], "off": []}
+        for rep in range(args.repeats):
+            order = ("on", "off") if rep % 2 == 0 else ("off", "on")  # no fixed first
+            for variant in order:
+                print(f"[bench_ros] {name}: standard topics {variant} ({rep + 1}/{args.repeats})",
+                      flush=True)  # fmt: skip
+                runs[variant].append(ros_rate(ckpt, args.episodes, tmp, env, args.dedup,
+                                              args.threads, not args.no_memo,
+                                              std_topics=variant == "on"))  # fmt: skip
+        on, off = _median_run(runs["on"]), _median_run(runs["off"])
+        pairs = [round(a["hz"] / b["hz"], 3) for a, b in zip(runs["on"], runs["off"])]
+        out[name] = {
+            "on": on, "off": off, "on_over_off": round(on["hz"] / off["hz"], 3),
+            "pair_ratios": pairs, "pair_ratio_median": float(np.median(pairs)),
+        }  # fmt: skip
+        print(f"[bench_ros] {name}: on {on['hz']} Hz, off {off['hz']} Hz, ratio "
+              f"{out[name]['on_over_off']} (pairs {pairs})", flush=True)  # fmt: skip
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--calls", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=3, help="closed-loop runs per setting")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ros.json"))
+    ap.add_argument("--out", default="",
+                    help="results file (default: benchmarks/results/ros.json, with "
+                    "--compare-std-topics ros_std_topics.json)")  # fmt: skip
+    ap.add_argument(
+        "--compare-std-topics",
+        action="store_true",
+        help="time the closed loop over ROS with the standard topics on and off",
+    )
+    ap.add_argument(
+        "--no-std-topics",
+        action="store_true",
+        help="run with the standard topics (/lcg/image, /diagnostics) off",
+    )
     ap.add_argument(
         "--dedup",
         action="store_true",
@@ -216,6 +271,9 @@ def main(argv: list[str] | None = None) -> int:
     from fcdl_model.runtime import keep_freed_memory
 
     memo = not args.no_memo
+    results_dir = ROOT / "benchmarks" / "results"
+    default_out = "ros_std_topics.json" if args.compare_std_topics else "ros.json"
+    args.out = args.out or str(results_dir / default_out)
     keep_freed_memory()  # as in the nodes (model_node, cem_node), for the in-process numbers
 
     load0 = os.getloadavg()
@@ -231,6 +289,10 @@ def main(argv: list[str] | None = None) -> int:
                                                                 ("fcdl_tiny", TINY))]  # fmt: skip
         if args.trained:
             models.append(("fcdl_trained", Path(args.trained)))
+        if args.compare_std_topics:
+            results = {"std_topics": compare_std_topics(models, args, tmp, env)}
+            return _write(results, args, load0, ref_before)
+        std = not args.no_std_topics
         for name, ckpt in models:
             inprocs, roses = [], []
             for rep in range(args.repeats):  # interleaved, so both see similar machine load
@@ -238,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
                       flush=True)  # fmt: skip
                 opts = (args.dedup, args.threads, memo)
                 inprocs.append(in_process_rate(ckpt, args.episodes, *opts))
-                roses.append(ros_rate(ckpt, args.episodes, tmp, env, *opts))
+                roses.append(ros_rate(ckpt, args.episodes, tmp, env, *opts, std_topics=std))
             inproc, ros = _median_run(inprocs), _median_run(roses)
             results["closed_loop"][name] = {
                 "ros": ros, "in_process": inproc,
@@ -255,12 +317,22 @@ def main(argv: list[str] | None = None) -> int:
     results["meets_target"] = {  # issue 17: >= 30 Hz over ROS with the default FCDL
         k: v["ros"]["hz"] >= 30.0 for k, v in results["closed_loop"].items()
     }
+    return _write(results, args, load0, ref_before, std_topics=std)
+
+
+def _write(results: dict, args: argparse.Namespace, load0: tuple, ref_before: dict,
+           std_topics: bool | None = None) -> int:  # fmt: skip
+    """Add setup, machine and reference kernel to ``results``; write and print them."""
+    from reference import reference
+
+    memo = not args.no_memo
     results["setup"] = {
         "env": "chemical full_fork train",
         "cem": f"H=3 C=64 K=32 iters=5, dedup {'on' if args.dedup else 'off'}",
         "episodes": args.episodes, "repeats": args.repeats, "hz": "median of the repeats",
         "torch_threads": args.threads, "model": "untrained (speed only)",
         "rollout_memo": memo,
+        "std_topics": "on and off (alternating)" if std_topics is None else std_topics,
     }  # fmt: skip
     results["machine"] = {
         "cpus": os.cpu_count(), "python": platform.python_version(),

@@ -18,6 +18,7 @@ by mcap_ros2). :func:`read` accepts only exact renderings and says what is wrong
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -32,6 +33,7 @@ GAP = 4
 GAP_COLOUR = (96, 96, 96)
 ENCODING = "rgb8"
 _BG = np.array(BACKGROUND, dtype=np.uint8)
+_GRID = np.array([GRID], dtype=np.uint8)
 
 
 @dataclass(frozen=True)
@@ -73,12 +75,32 @@ def render(adjacency: np.ndarray, cell: int = CELL) -> np.ndarray:
         raise ValueError(f"adjacency must be [N, N+M] with N >= 1, got shape {adj.shape}")
     adj = adj.astype(bool)
     rows, cols = adj.shape
-    img = np.empty((rows * cell + 1, cols * cell + 1, 3), dtype=np.uint8)
-    img[:] = GRID
     colours = np.where(adj[..., None], _edge_colours(rows, cols), _BG)
-    block = colours.repeat(cell - 1, axis=0).repeat(cell - 1, axis=1)
-    img[np.ix_(_interior(rows, cell), _interior(cols, cell))] = block
-    return img
+    palette = np.concatenate([_GRID, colours.reshape(-1, 3)]).ravel()
+    return palette[_pixel_bytes(rows, cols, int(cell))]  # a flat byte gather: fast
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_cells(rows: int, cols: int, cell: int) -> np.ndarray:
+    """Per pixel: 0 on a grid line, else 1 + the row-major index of its cell."""
+
+    def axis(count: int) -> tuple[np.ndarray, np.ndarray]:
+        px = np.arange(count * cell + 1)
+        return px // cell, (px % cell != 0) & (px < count * cell)
+
+    r, r_in = axis(rows)
+    c, c_in = axis(cols)
+    index = np.where(r_in[:, None] & c_in[None, :], 1 + r[:, None] * cols + c[None, :], 0)
+    index.setflags(write=False)
+    return index
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_bytes(rows: int, cols: int, cell: int) -> np.ndarray:
+    """Per pixel byte ``[H, W, 3]``: its index in the flat (r, g, b) palette of :func:`render`."""
+    index = 3 * _pixel_cells(rows, cols, cell)[..., None] + np.arange(3)
+    index.setflags(write=False)
+    return index
 
 
 def read(pixels: np.ndarray, cell: int = CELL) -> np.ndarray:

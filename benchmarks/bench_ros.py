@@ -78,7 +78,7 @@ def in_process_rate(
             "returns": returns}  # fmt: skip
 
 
-def ros_rate(
+def start_graph(
     ckpt: Path,
     episodes: int,
     tmp: Path,
@@ -87,16 +87,20 @@ def ros_rate(
     threads: int = 1,
     memo: bool = True,
     std_topics: bool = True,
-) -> dict:
-    from fcdl_sim.ros.mcap_io import iter_decoded
+    tag: str = "",
+    hold_sim: bool = False,
+) -> tuple:
+    """Start recorder, model_node, cem_node and sim_node; ``(graph, sim process, bag)``.
+
+    ``hold_sim``: wait until the other three are up and return ``(graph, start, bag)``
+    instead, ``start()`` starting the simulator (so that two graphs can start together)."""
     from fcdl_sim.ros.topics import CUSTOM_TOPICS
     from fcdl_sim.tools.launch_graph import Graph
 
     off = {} if std_topics else {"diagnostics_period": "0.0"}
-
     # a fresh bag directory per run (the recorder refuses a non-empty one)
-    mcap = tmp / f"{ckpt.stem}_{time.strftime('%H%M%S')}_{time.perf_counter_ns()}"
-    g = Graph(log_dir=tmp / f"{ckpt.stem}_logs", env=env)
+    mcap = tmp / f"{ckpt.stem}{tag}_{time.strftime('%H%M%S')}_{time.perf_counter_ns()}"
+    g = Graph(log_dir=tmp / f"{ckpt.stem}{tag}_logs", env=env)
     try:
         topics = {} if std_topics else {"topics": "[" + ",".join(CUSTOM_TOPICS) + "]"}
         g.start("recorder", {"output": str(mcap), **topics, **off})
@@ -107,18 +111,56 @@ def ros_rate(
                                **off})  # fmt: skip
         g.start("cem_node", {"min_subscribers": "3", "dedup": "true" if dedup else "false",
                              **off})  # fmt: skip
-        sim = g.start("sim_node", {"max_episodes": str(episodes), "min_subscribers": "3",
-                                   "seed": "1", **off})  # fmt: skip
-        sim.wait(timeout=180)
+
+        def start():  # noqa: ANN202
+            return g.start("sim_node", {"max_episodes": str(episodes), "min_subscribers": "3",
+                                        "seed": "1", **off})  # fmt: skip
+
+        if not hold_sim:
+            return g, start(), mcap
+        ready = {"recorder": "recording", "model_node": "loaded", "cem_node": "CEM H="}
+        deadline = time.monotonic() + 120
+        while not all(word in g.log_text(n) for n, word in ready.items()):
+            if time.monotonic() > deadline or any(p.poll() is not None for p in g.procs.values()):
+                raise RuntimeError(f"the graph did not come up: {g.log_dir}")
+            time.sleep(0.1)
+    except BaseException:
+        g.stop_all()
+        raise
+    return g, start, mcap
+
+
+def graph_rate(g, sim, mcap: Path, episodes: int) -> dict:  # noqa: ANN001
+    """Wait for the simulator, stop the graph, and read the loop's rate from the bag."""
+    from fcdl_sim.ros.mcap_io import iter_decoded
+
+    try:
+        sim.wait(timeout=600)
     finally:
         g.stop_all(["sim_node", "cem_node", "model_node", "recorder"])
-    times = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-             for t, m in iter_decoded(mcap, topics=["/state"])]  # fmt: skip
-    steps = len(times) - episodes  # transitions (reset states are not steps)
-    dt = times[-1] - times[0]
+    states = [(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, int(m.step))
+              for t, m in iter_decoded(mcap, topics=["/state"])]  # fmt: skip
+    steps = len(states) - episodes  # transitions (reset states are not steps)
+    dt = states[-1][0] - states[0][0]
     recorded = sorted({t for t, _ in iter_decoded(mcap)})
     return {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2),
-            "recorded_topics": recorded}  # fmt: skip
+            "recorded_topics": recorded, "states": states}  # fmt: skip
+
+
+def ros_rate(ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = False,
+             threads: int = 1, memo: bool = True, std_topics: bool = True) -> dict:  # fmt: skip
+    """Steps per second of one closed-loop run over ROS (from the recorded /state stamps)."""
+    out = graph_rate(*start_graph(ckpt, episodes, tmp, env, dedup, threads, memo, std_topics),
+                     episodes)  # fmt: skip
+    out.pop("states")
+    return out
+
+
+def window_rate(states: list[tuple[float, int]], t0: float, t1: float) -> float:
+    """Steps per second among the states stamped in ``[t0, t1]`` (resets are no steps)."""
+    inside = [(t, k) for t, k in states if t0 <= t <= t1]
+    steps = sum(1 for _, k in inside[1:] if k > 0)
+    return steps / (inside[-1][0] - inside[0][0]) if len(inside) > 1 else float("nan")
 
 
 def rollout_latency(ckpt: Path, calls: int, tmp: Path, env: dict, memo: bool = True) -> dict:
@@ -197,27 +239,55 @@ def _median_run(runs: list[dict]) -> dict:
 
 
 def compare_std_topics(models: list[tuple[str, Path]], args: argparse.Namespace, tmp: Path,
-                       env: dict) -> dict:  # fmt: skip
-    """Closed-loop rate over ROS with the standard topics on and off, alternating."""
+                       env: dict, env2: dict | None = None) -> dict:  # fmt: skip
+    """Closed-loop rate over ROS with the standard topics on and off.
+
+    Sequential (``env2`` None): on and off alternate, the first of a pair alternating too.
+    Concurrent (``env2``: a second ROS domain): both graphs of a pair run at the same time,
+    so both see the same machine load; their rates are compared over the time both ran
+    (``overlap_hz``)."""
     out: dict = {}
+    opts = (args.dedup, args.threads, not args.no_memo)
     for name, ckpt in models:
         runs: dict[str, list[dict]] = {"on": [], "off": []}
         for rep in range(args.repeats):
             order = ("on", "off") if rep % 2 == 0 else ("off", "on")  # no fixed first
-            for variant in order:
-                print(f"[bench_ros] {name}: standard topics {variant} ({rep + 1}/{args.repeats})",
-                      flush=True)  # fmt: skip
-                runs[variant].append(ros_rate(ckpt, args.episodes, tmp, env, args.dedup,
-                                              args.threads, not args.no_memo,
-                                              std_topics=variant == "on"))  # fmt: skip
-        on, off = _median_run(runs["on"]), _median_run(runs["off"])
-        pairs = [round(a["hz"] / b["hz"], 3) for a, b in zip(runs["on"], runs["off"])]
+            print(f"[bench_ros] {name}: standard topics {order[0]}, then {order[1]} "
+                  f"({rep + 1}/{args.repeats}{', concurrent' if env2 else ''})",
+                  flush=True)  # fmt: skip
+            if env2 is None:
+                for variant in order:
+                    runs[variant].append(ros_rate(ckpt, args.episodes, tmp, env, *opts,
+                                                  std_topics=variant == "on"))  # fmt: skip
+                continue
+            envs = {order[0]: env, order[1]: env2}
+            held = {v: start_graph(ckpt, args.episodes, tmp, envs[v], *opts,
+                                   std_topics=v == "on", tag=f"_{v}", hold_sim=True)
+                    for v in order}  # fmt: skip
+            sims = {v: held[v][1]() for v in order}  # both simulators start together
+            got = {v: graph_rate(held[v][0], sims[v], held[v][2], args.episodes) for v in order}
+            t0 = max(r["states"][0][0] for r in got.values())
+            t1 = min(r["states"][-1][0] for r in got.values())
+            for v, r in got.items():
+                r["overlap_hz"] = round(window_rate(r.pop("states"), t0, t1), 2)
+                r["overlap_seconds"] = round(t1 - t0, 3)
+                runs[v].append(r)
+        key = "overlap_hz" if env2 is not None else "hz"
+        for r in runs["on"] + runs["off"]:
+            r.pop("states", None)
+        pairs = [round(a[key] / b[key], 3) for a, b in zip(runs["on"], runs["off"])]
+        med = {v: float(np.median([r[key] for r in runs[v]])) for v in runs}
         out[name] = {
-            "on": on, "off": off, "on_over_off": round(on["hz"] / off["hz"], 3),
+            "rate": key, "on_hz": [r[key] for r in runs["on"]],
+            "off_hz": [r[key] for r in runs["off"]],
+            "on_median_hz": round(med["on"], 2), "off_median_hz": round(med["off"], 2),
+            "on_over_off": round(med["on"] / med["off"], 3),
             "pair_ratios": pairs, "pair_ratio_median": float(np.median(pairs)),
+            "pair_ratio_geomean": round(float(np.exp(np.mean(np.log(pairs)))), 3),
+            "runs": runs,
         }  # fmt: skip
-        print(f"[bench_ros] {name}: on {on['hz']} Hz, off {off['hz']} Hz, ratio "
-              f"{out[name]['on_over_off']} (pairs {pairs})", flush=True)  # fmt: skip
+        print(f"[bench_ros] {name}: on {med['on']:.2f} Hz, off {med['off']:.2f} Hz ({key}), "
+              f"ratio {out[name]['on_over_off']} (pairs {pairs})", flush=True)  # fmt: skip
     return out
 
 
@@ -233,6 +303,12 @@ def main(argv: list[str] | None = None) -> int:
         "--compare-std-topics",
         action="store_true",
         help="time the closed loop over ROS with the standard topics on and off",
+    )
+    ap.add_argument(
+        "--concurrent",
+        action="store_true",
+        help="with --compare-std-topics: run each on/off pair at the same time on two ROS "
+        "domains (both see the same machine load)",
     )
     ap.add_argument(
         "--no-std-topics",
@@ -290,7 +366,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.trained:
             models.append(("fcdl_trained", Path(args.trained)))
         if args.compare_std_topics:
-            results = {"std_topics": compare_std_topics(models, args, tmp, env)}
+            if not args.concurrent:
+                results = {"std_topics": compare_std_topics(models, args, tmp, env)}
+                return _write(results, args, load0, ref_before)
+            with domain_coordinator.domain_id() as did2:
+                env2 = dict(env, ROS_DOMAIN_ID=str(did2))
+                results = {"std_topics": compare_std_topics(models, args, tmp, env, env2)}
             return _write(results, args, load0, ref_before)
         std = not args.no_std_topics
         for name, ckpt in models:
@@ -332,7 +413,9 @@ def _write(results: dict, args: argparse.Namespace, load0: tuple, ref_before: di
         "episodes": args.episodes, "repeats": args.repeats, "hz": "median of the repeats",
         "torch_threads": args.threads, "model": "untrained (speed only)",
         "rollout_memo": memo,
-        "std_topics": "on and off (alternating)" if std_topics is None else std_topics,
+        "std_topics": std_topics if std_topics is not None else (
+            "on and off, each pair at the same time on two ROS domains" if args.concurrent
+            else "on and off, alternating"),
     }  # fmt: skip
     results["machine"] = {
         "cpus": os.cpu_count(), "python": platform.python_version(),

@@ -130,12 +130,24 @@ def start_graph(
     return g, start, mcap
 
 
-def graph_rate(g, sim, mcap: Path, episodes: int) -> dict:  # noqa: ANN001
-    """Wait for the simulator, stop the graph, and read the loop's rate from the bag."""
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a running process (``/proc/<pid>/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def graph_rate(g, sim, mcap: Path, episodes: int, cpu0: dict | None = None) -> dict:  # noqa: ANN001
+    """Wait for the simulator, stop the graph, and read the loop's rate from the bag.
+
+    ``cpu0``: CPU seconds of model_node, cem_node and recorder when the simulator started;
+    then their CPU time over the run (until the simulator ended) is reported too."""
     from fcdl_sim.ros.mcap_io import iter_decoded
 
+    cpu: dict[str, float] = {}
     try:
         sim.wait(timeout=600)
+        for name, t0 in (cpu0 or {}).items():
+            cpu[name] = cpu_seconds(g.procs[name].pid) - t0
     finally:
         g.stop_all(["sim_node", "cem_node", "model_node", "recorder"])
     states = [(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, int(m.step))
@@ -143,8 +155,12 @@ def graph_rate(g, sim, mcap: Path, episodes: int) -> dict:  # noqa: ANN001
     steps = len(states) - episodes  # transitions (reset states are not steps)
     dt = states[-1][0] - states[0][0]
     recorded = sorted({t for t, _ in iter_decoded(mcap)})
-    return {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2),
-            "recorded_topics": recorded, "states": states}  # fmt: skip
+    out = {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2),
+           "recorded_topics": recorded, "states": states}  # fmt: skip
+    if cpu:
+        out["cpu_ms_per_step"] = {n: round(1e3 * c / steps, 3) for n, c in cpu.items()}
+        out["cpu_ms_per_step"]["total"] = round(1e3 * sum(cpu.values()) / steps, 3)
+    return out
 
 
 def ros_rate(ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = False,
@@ -154,6 +170,11 @@ def ros_rate(ckpt: Path, episodes: int, tmp: Path, env: dict, dedup: bool = Fals
                      episodes)  # fmt: skip
     out.pop("states")
     return out
+
+
+def _cpu_now(g) -> dict[str, float]:  # noqa: ANN001
+    """CPU seconds so far of the graph's model_node, cem_node and recorder."""
+    return {n: cpu_seconds(g.procs[n].pid) for n in ("model_node", "cem_node", "recorder")}
 
 
 def window_rate(states: list[tuple[float, int]], t0: float, t1: float) -> float:
@@ -257,15 +278,22 @@ def compare_std_topics(models: list[tuple[str, Path]], args: argparse.Namespace,
                   flush=True)  # fmt: skip
             if env2 is None:
                 for variant in order:
-                    runs[variant].append(ros_rate(ckpt, args.episodes, tmp, env, *opts,
-                                                  std_topics=variant == "on"))  # fmt: skip
+                    on = variant == "on"
+                    g, start, bag = start_graph(ckpt, args.episodes, tmp, env, *opts,
+                                                std_topics=on, hold_sim=True)  # fmt: skip
+                    cpu0 = _cpu_now(g)
+                    r = graph_rate(g, start(), bag, args.episodes, cpu0)
+                    r.pop("states")
+                    runs[variant].append(r)
                 continue
             envs = {order[0]: env, order[1]: env2}
             held = {v: start_graph(ckpt, args.episodes, tmp, envs[v], *opts,
                                    std_topics=v == "on", tag=f"_{v}", hold_sim=True)
                     for v in order}  # fmt: skip
+            cpu0 = {v: _cpu_now(held[v][0]) for v in order}
             sims = {v: held[v][1]() for v in order}  # both simulators start together
-            got = {v: graph_rate(held[v][0], sims[v], held[v][2], args.episodes) for v in order}
+            got = {v: graph_rate(held[v][0], sims[v], held[v][2], args.episodes, cpu0[v])
+                   for v in order}  # fmt: skip
             t0 = max(r["states"][0][0] for r in got.values())
             t1 = min(r["states"][-1][0] for r in got.values())
             for v, r in got.items():
@@ -277,7 +305,11 @@ def compare_std_topics(models: list[tuple[str, Path]], args: argparse.Namespace,
             r.pop("states", None)
         pairs = [round(a[key] / b[key], 3) for a, b in zip(runs["on"], runs["off"])]
         med = {v: float(np.median([r[key] for r in runs[v]])) for v in runs}
+        cpu = {v: float(np.median([r["cpu_ms_per_step"]["total"] for r in runs[v]]))
+               for v in runs}  # fmt: skip
         out[name] = {
+            "cpu_ms_per_step_median": {v: round(c, 3) for v, c in cpu.items()},
+            "cpu_on_over_off": round(cpu["on"] / cpu["off"], 3),
             "rate": key, "on_hz": [r[key] for r in runs["on"]],
             "off_hz": [r[key] for r in runs["off"]],
             "on_median_hz": round(med["on"], 2), "off_median_hz": round(med["off"], 2),
@@ -287,7 +319,8 @@ def compare_std_topics(models: list[tuple[str, Path]], args: argparse.Namespace,
             "runs": runs,
         }  # fmt: skip
         print(f"[bench_ros] {name}: on {med['on']:.2f} Hz, off {med['off']:.2f} Hz ({key}), "
-              f"ratio {out[name]['on_over_off']} (pairs {pairs})", flush=True)  # fmt: skip
+              f"ratio {out[name]['on_over_off']} (pairs {pairs}); CPU ms per step "
+              f"{out[name]['cpu_ms_per_step_median']}", flush=True)  # fmt: skip
     return out
 
 

@@ -105,3 +105,25 @@ def test_images_that_are_no_rendering_are_refused() -> None:
         li.render(np.ones((4, 3), bool))
     with pytest.raises(ValueError, match="columns"):
         li.read(np.full((4 * li.CELL + 1, 3 * li.CELL + 1, 3), li.GRID, np.uint8))
+
+
+def test_graph_images_render_each_distinct_graph_once() -> None:
+    pytest.importorskip("sensor_msgs.msg", reason="source scripts/env.sh")
+    from fcdl_sim.ros.image_msgs import GraphImages
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import Image
+
+    rng = np.random.default_rng(1)
+    graphs = [rng.random((10, 11)) < 0.5 for _ in range(5)]
+    cache = GraphImages(size=8)
+    for i in range(20):
+        msg = cache.message(graphs[i % 5])
+        msg.header.stamp.sec = i  # every message has its own header
+        back = deserialize_message(serialize_message(msg), Image)
+        assert back.header.stamp.sec == i
+        assert np.array_equal(li.decode(back), graphs[i % 5])
+    assert cache.rendered == 5
+    small = GraphImages(size=3)  # 5 graphs in turn through 3 places: always rendered anew
+    for i in range(10):
+        assert np.array_equal(li.decode(small.message(graphs[i % 5])), graphs[i % 5])
+    assert small.rendered == 10

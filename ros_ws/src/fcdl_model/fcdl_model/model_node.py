@@ -56,8 +56,8 @@ from fcdl_sim.ros.health import (
     Window,
     histogram_text,
 )
-from fcdl_sim.ros.image_msgs import image_msg
-from fcdl_sim.ros.lcg_image import render, render_mosaic
+from fcdl_sim.ros.image_msgs import GraphImages, image_msg
+from fcdl_sim.ros.lcg_image import render_mosaic
 from fcdl_sim.ros.node_utils import FatalError, ParameterError, declare, run_node
 from fcdl_sim.ros.topics import QosSpec
 from fcdl_sim.spec import FactoredSpec
@@ -220,6 +220,7 @@ class ModelNode(Node):
         self.inputs_dropped = 0  # malformed /state, /action, /env_spec messages
         self.image_errors = 0
         self.image_pubs: tuple | None = None  # (/lcg/image, /lcg/codes/image) publishers
+        self.graph_images = GraphImages()  # each distinct graph rendered once
         self.checkpoint_sha256 = ""
         self._rollout_window = Window()
         self._lcg_rate, self._rollout_rate = RateMeter(), RateMeter()
@@ -470,7 +471,7 @@ class ModelNode(Node):
         if self.image_pubs is None:
             return None
         try:
-            img = image_msg(render(adjacency))
+            img = self.graph_images.message(adjacency)
         except (ValueError, TypeError) as exc:  # a viewer topic must never stop /lcg
             self.image_errors += 1
             self.get_logger().error(f"/lcg/image not built: {exc}", throttle_duration_sec=10.0)

@@ -91,6 +91,11 @@ def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp
     assert [r.messages for r in recovered] == [in_file]
     got = {_key(m) for m in iter_raw(killed)}
     assert len(got) == in_file == _rosbags_count(killed)
+    # /diagnostics flow from each process's start, before discovery has matched every
+    # recorder (a recorder even hears its own): which of them a recorder holds depends on
+    # discovery, not on flushing, so the comparison with the reference leaves them out
+    got = {k for k in got if k[0] != "/diagnostics"}
+    reference = [m for m in reference if m.topic != "/diagnostics"]
     ref_keys = {_key(m) for m in reference}
     assert got <= ref_keys  # nothing invented
     lost = [m for m in reference if m.log_time <= kill_ns and _key(m) not in got]

@@ -37,6 +37,7 @@ from fcdl_planner import report  # noqa: E402
 from fcdl_planner.config import ConfigError, load_config  # noqa: E402
 from fcdl_planner.records import load_records  # noqa: E402
 from fcdl_planner.sweep import execute as run_sweep  # noqa: E402
+from fcdl_planner.sweep import parse_seeds  # noqa: E402
 
 # Method-label suffixes: a variant of a method under its own row (and record folder).
 #   _k<K>  FCDL/NCD with codebook_size K (Table 3);
@@ -142,11 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--retries: must be >= 0")
     methods = [m for m in args.methods.split(",") if m]
     rules = [r for r in args.rules.split(",") if r]
-    if "-" in args.seeds:
-        a, b = (int(x) for x in args.seeds.split("-"))
-        seeds = list(range(a, b + 1))
-    else:
-        seeds = [int(s) for s in args.seeds.split(",") if s]
+    seeds = parse_seeds(args.seeds)
     root = Path(args.root)
     records = Path(args.records)
     jobs: list[tuple[str, dict[str, Any], Path, str]] = []

@@ -40,16 +40,10 @@ for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
 from fcdl_model.selection import one_se_choice  # noqa: E402
 from fcdl_planner import report  # noqa: E402
 from fcdl_planner.records import code_commit, machine_info, package_versions  # noqa: E402
+from fcdl_planner.sweep import parse_seeds  # noqa: E402
 
 SECTION = "lambda-selection"
 RECORD_SCHEMA = 1
-
-
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = text.split("-", 1)
-        return list(range(int(a), int(b) + 1))
-    return [int(s) for s in text.split(",")]
 
 
 def _lam(text: str) -> str:
@@ -111,7 +105,7 @@ def run_all(args: argparse.Namespace) -> None:
 
     if args.nice:
         os.setpriority(os.PRIO_PROCESS, 0, max(args.nice, os.getpriority(os.PRIO_PROCESS, 0)))
-    for seed in _seeds(args.seeds):
+    for seed in parse_seeds(args.seeds):
         for lam in [_lam(x) for x in args.lambdas.split(",")]:
             for model in args.models.split(","):
                 rec_path = record_path(args.records, model, lam, seed)

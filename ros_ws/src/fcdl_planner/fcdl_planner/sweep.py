@@ -59,6 +59,14 @@ class Outcome:
 
 
 # ------------------------------------------------------------------------------ one run
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from the command line: ``1-3`` (a range, both ends included) or ``1,2,5``."""
+    if "-" in text:
+        a, b = (int(x) for x in text.split("-", 1))
+        return list(range(a, b + 1))
+    return [int(s) for s in text.split(",") if s]
+
+
 def _holder_alive(holder: dict[str, Any], lock: Path) -> bool:
     """Whether the process named by a lock still runs: on this host by its pid, on another
     host by the lock's heartbeat (refreshed every ``HEARTBEAT_S`` while its run goes on)."""

@@ -131,3 +131,28 @@ def test_every_parameter_gets_a_gradient() -> None:
     model.loss(toy_batch(32, 3, torch.Generator().manual_seed(0)))[0].backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()]
     assert not missing
+
+
+@pytest.mark.parametrize("per_sample", [False, True])
+def test_masked_max_equals_the_dense_masked_amax(per_sample: bool) -> None:
+    """The running masked max gives ``amax`` over the allowed inputs of the stacked
+    ``-inf``-filled features, and the same gradient for every input (no ties here)."""
+    from fcdl_model.models.cdl_net import masked_max
+
+    gen = torch.Generator().manual_seed(0)
+    B, n_out, n_in, F = 6, 4, 5, 3
+    feats = [torch.randn(B, n_out, F, generator=gen, dtype=torch.double) for _ in range(n_in)]
+    feats = [f.requires_grad_() for f in feats]
+    allowed = torch.rand(B if per_sample else 1, n_out, n_in, generator=gen) < 0.5
+    allowed[..., 0] = True  # every head keeps one input
+    allowed[..., 1] = True  # an input every head may use (the unmasked branch)
+    upstream = torch.randn(B, n_out, F, generator=gen, dtype=torch.double)
+    ours = masked_max(allowed, feats)
+    grads = torch.autograd.grad((ours * upstream).sum(), feats)
+    keep = allowed.transpose(1, 2)[..., None]  # [B|1, n_in, n_out, 1]
+    ref = torch.stack(feats, dim=1).masked_fill(~keep, float("-inf")).amax(dim=1)
+    ref_grads = torch.autograd.grad((ref * upstream).sum(), feats)
+    assert torch.equal(ours, ref)
+    for g, r in zip(grads, ref_grads):
+        assert torch.equal(g, r)
+    assert all(g.abs().sum() > 0 for g in grads[:3])  # several inputs win somewhere

@@ -61,8 +61,8 @@ class CDLModel(DynamicsModel):
         diag[torch.arange(self.N), torch.arange(self.N)] = True
         self.register_buffer("_diag", diag, persistent=False)  # pair (j, j) in [Nin, N, 1]
         # set while a loss / CMI pass runs: (mask, features to take off-diagonal pairs from)
-        self._mode: tuple[Tensor, Tensor | None] | None = None
-        self._feats: Tensor | None = None  # features of the last step (for the masked mode)
+        self._mode: tuple[Tensor, list[Tensor] | None] | None = None
+        self._feats: list[Tensor] | None = None  # the last step's (for the masked mode)
 
     # ------------------------------------------------------------------ graph
     def graph(self) -> Tensor:
@@ -81,7 +81,7 @@ class CDLModel(DynamicsModel):
         else:
             mask, base = self._mode
         if base is not None:  # masked mode: own variable from this roll-out, rest from full
-            feats = torch.where(self._diag, feats, base)
+            feats = [torch.where(self._diag[i], f, b) for i, (f, b) in enumerate(zip(feats, base))]
         self._feats = feats
         return StepOutput(self._params(self.net.heads(feats, mask)))
 

@@ -9,8 +9,9 @@ biases ~ U(+-1/sqrt(out)) (CDL's initialisation: Kaiming-uniform on ``[in, out]`
 
 Speed without changing results: a categorical input given exactly one-hot takes one of
 n_i values, so ``f_ji`` of every class is a table computed once per call (or, in
-evaluation, once per weights: :mod:`fcdl_model.table_cache`) and looked up. When such an
-input needs a gradient (straight-through samples of training roll-outs), a zero-valued
+evaluation, once per weights: :mod:`fcdl_model.table_cache`) and looked up. When such a
+state input needs a gradient (straight-through samples of training roll-outs; actions
+never do), a zero-valued
 term ``(x - sg(x)) J[c]`` with the per-class Jacobian ``J[c, k] = df_ji/dx_k`` at class c
 (forward-mode through the feature layers) supplies the exact input gradient.
 """
@@ -140,14 +141,17 @@ class CDLNetwork(nn.Module):
         return table, jac
 
     # ------------------------------------------------------------------ forward
-    def features(self, inputs: Tensor, force_dense: bool = False) -> Tensor:
-        """Features of every (head j, input i) pair, ``[B, Nin, N, F]``."""
+    def features(self, inputs: Tensor, force_dense: bool = False) -> list[Tensor]:
+        """Features of every (head j, input i) pair: one ``[B, N, F]`` tensor per input i."""
         B = inputs.shape[0]
         feats = []
         for i, (v, sl) in enumerate(zip(self.variables, self.slices)):
             x = inputs[:, sl]
             if v.kind == "categorical" and not force_dense and exact_one_hot(x):
-                needs_grad = x.requires_grad and torch.is_grad_enabled()
+                # only state inputs carry gradient: an action slice of a concatenation
+                # that requires grad has nowhere to send it (the Jacobian term of the
+                # 50-way action was a third of an update, and exactly zero in value)
+                needs_grad = i < self.N and x.requires_grad and torch.is_grad_enabled()
                 table, jac = self._table(i, needs_grad)
                 cls = x.detach().argmax(-1)
                 f = table.index_select(0, cls)  # [B, N, F]
@@ -161,18 +165,55 @@ class CDLNetwork(nn.Module):
                 h = torch.relu(torch.baddbmm(self.b1[i], x[None].expand(self.N, -1, -1),
                                              self.w1[i]))  # fmt: skip
                 feats.append(self._deep(h, i).transpose(0, 1))
-        return torch.stack(feats, dim=1)
+        return feats
 
-    def heads(self, feats: Tensor, mask: Tensor) -> list[Tensor]:
-        """Per-variable raw outputs from pair features ``[B, Nin, N, F]`` and a mask
-        ``[N, Nin]`` or ``[B, N, Nin]`` (bool or 0/1): element-wise max over the allowed
-        inputs, generative layers, output layer."""
+    def heads(self, feats: Sequence[Tensor], mask: Tensor) -> list[Tensor]:
+        """Per-variable raw outputs from the pair features (one ``[B, N, F]`` per input) and
+        a mask ``[N, Nin]`` or ``[B, N, Nin]`` (bool or 0/1): element-wise max over the
+        allowed inputs, generative layers, output layer."""
         allowed = mask > 0.5 if mask.dtype != torch.bool else mask
         if allowed.dim() == 2:
             allowed = allowed[None]
-        allowed = allowed.transpose(1, 2)[..., None]  # [B|1, Nin, N, 1]
-        h = feats.masked_fill(~allowed, float("-inf")).amax(dim=1)  # [B, N, F]
-        h = h.transpose(0, 1)  # [N, B, F]
+        h = masked_max(allowed, feats).transpose(0, 1)  # [N, B, F]
         for w, b in zip(self.gw, self.gb):
             h = torch.relu(torch.baddbmm(b, h, w))
         return [torch.addmm(self.ob[j], h[j], self.ow[j]) for j in range(self.N)]
+
+
+class _MaskedMax(torch.autograd.Function):
+    """Element-wise max over the inputs each head may use; the gradient goes to the input
+    that attained the max. A running max over the per-input ``[B, N, F]`` tensors (exactly
+    ``amax`` of the stacked ``-inf``-filled features, and its gradient where nothing ties),
+    ~20 % faster per CDL update than stacking them into ``[B, Nin, N, F]``."""
+
+    @staticmethod
+    def forward(ctx, allowed: Tensor, *feats: Tensor) -> Tensor:  # noqa: ANN001
+        best = arg = None
+        for i, f in enumerate(feats):
+            keep = allowed[..., i, None]  # [B|1, N, 1]
+            cand = f if bool(keep.all()) else f.masked_fill(~keep, float("-inf"))
+            if best is None:
+                best = cand
+                arg = torch.zeros(cand.shape, dtype=torch.uint8, device=cand.device)
+            else:
+                better = cand > best
+                arg.masked_fill_(better, i)
+                best = torch.where(better, cand, best)
+        ctx.save_for_backward(arg)
+        return best
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:  # noqa: ANN001
+        (arg,) = ctx.saved_tensors
+        n_in = len(ctx.needs_input_grad) - 1
+        per_input = grad.new_zeros((n_in, *grad.shape))
+        per_input.scatter_(0, arg[None].long(), grad[None])
+        return (None, *per_input.unbind(0))
+
+
+def masked_max(allowed: Tensor, feats: Sequence[Tensor]) -> Tensor:
+    """``max`` over the inputs ``allowed [B|1, N, Nin]`` permits of ``feats`` (one
+    ``[B, N, F]`` per input), ``[B, N, F]``; every head must allow at least one input."""
+    if not 0 < len(feats) < 256:
+        raise ValueError(f"1 to 255 inputs, got {len(feats)}")
+    return _MaskedMax.apply(allowed, *feats)

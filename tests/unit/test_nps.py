@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 import torch.nn.functional as Fn
 from fcdl_model import SequenceBatch, build_model
@@ -30,21 +31,56 @@ def test_table6_defaults_and_magnetic_rules() -> None:
     assert env_model_defaults("magnetic", "nps")["num_rules"] == 15
 
 
-def test_eval_path_equals_all_rules_weighted() -> None:
-    """Evaluation (each rule on its own rows) equals computing every rule and weighting by
-    the one-hot choice (the training path without Gumbel noise)."""
-    model = build_model("nps", toy_spec(), SMALL["nps"], seed=0)
+def _all_rules_weighted(model, rin: torch.Tensor, rule: torch.Tensor) -> list[torch.Tensor]:  # noqa: ANN001
+    """The reference: every rule on every row, weighted by the (straight-through) choice."""
+    N, B, R = model.N, rin.shape[1], model.R
+    h = model._mlp(rin.reshape(1, N * B, -1).expand(R, -1, -1), model.rule, True)
+    h = h.view(R, N, B, -1)
+    return [
+        torch.einsum(
+            "rbo,br->bo",
+            torch.baddbmm(model.out[2 * j + 1], h[:, j], model.out[2 * j]),
+            rule[:, j],
+        )
+        for j in range(N)
+    ]
+
+
+@pytest.mark.parametrize("train", [True, False])
+def test_chosen_rules_equal_all_rules_weighted(train: bool) -> None:
+    """Each rule run only on the rows that chose it (plus, in training, the selector's
+    straight-through term from every rule's output without gradient) gives the outputs and
+    every gradient (parameters, inputs) of weighting all rules' outputs by the choice."""
+    model = build_model("nps", toy_spec(), SMALL["nps"], seed=0).double()
     b = toy_batch(64, 1, torch.Generator().manual_seed(0))
-    x = torch.cat([b.state, b.actions[:, 0]], -1)
-    model.eval()
-    with torch.no_grad():
-        fast = model._step(x, train=False).params
-    with torch.enable_grad():
-        full = model._step(x, train=False).params
-    rules = model.selections(x, train=False)[2].argmax(-1)
-    assert len(torch.unique(rules)) > 1  # several rules in use: the grouping is exercised
-    for p, q in zip(fast, full):
-        assert torch.allclose(p[0], q[0], atol=1e-6)
+    x = torch.cat([b.state, b.actions[:, 0]], -1).double().requires_grad_()
+    model.train(train)
+    st, sa, rule, cond = model.selections(x, train)
+    assert len(torch.unique(rule.argmax(-1))) > 1  # several rules in use
+    rin = torch.cat([st, torch.einsum("bnm,mbe->nbe", cond, sa)], dim=-1)
+    ours = model._chosen_rule_outputs(rin, rule.argmax(-1))
+    if train:
+        ours = model._add_selector_gradient(ours, rin, rule)
+    ref = _all_rules_weighted(model, rin, rule)
+    wrt = [x, *model.parameters()]
+    up = [torch.randn(o.shape, generator=torch.Generator().manual_seed(j), dtype=o.dtype)
+          for j, o in enumerate(ref)]  # fmt: skip
+    g_ours = torch.autograd.grad(sum((o * u).sum() for o, u in zip(ours, up)), wrt,
+                                 retain_graph=True, allow_unused=True)  # fmt: skip
+    g_ref = torch.autograd.grad(
+        sum((o * u).sum() for o, u in zip(ref, up)), wrt, allow_unused=True
+    )
+    for o, r in zip(ours, ref):
+        assert torch.allclose(o, r, atol=1e-12)
+    for g1, g2 in zip(g_ours, g_ref):
+        z1 = torch.zeros(()) if g1 is None else g1
+        z2 = torch.zeros(()) if g2 is None else g2
+        assert torch.allclose(z1, z2, atol=1e-10)
+    assert g_ours[0].abs().sum() > 0
+    if train:  # the selector's gradient is there (it is what the extra term carries)
+        sel = [p for p in model.rule_sel.parameters()]
+        assert any(g.abs().sum() > 0 for g, p in zip(g_ours[1:], model.parameters())
+                   if any(p is q for q in sel))  # fmt: skip
 
 
 def test_gradients_reach_every_parameter() -> None:

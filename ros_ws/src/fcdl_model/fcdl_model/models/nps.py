@@ -17,9 +17,9 @@ Attention: ``q = x_j W_q + b_q`` (per slot), ``k = y W_k + b_k`` (per key), logi
 ``q . k / sqrt(d)``; weights ~ U(+-sqrt(d)), biases 0, rule embeddings ~ N(0, 1) (CDL's
 code). Other layers ~ U(+-sqrt(6/out)), biases U(+-1/sqrt(out)).
 
-Training computes every rule (the straight-through gradient of the rule choice needs each
-rule's output); evaluation runs each rule only on the rows that chose it (exact, since the
-choice is one-hot there). The model reports the dense graph.
+Each rule runs with gradient only on the rows that chose it; in training every rule's
+output is also computed without gradient for the straight-through gradient of the rule
+choice (:meth:`NPSModel._add_selector_gradient`). The model reports the dense graph.
 """
 
 from __future__ import annotations
@@ -148,33 +148,53 @@ class NPSModel(DynamicsModel):
         return st, sa, rule, cond
 
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
-        B, N, R = inputs.shape[0], self.N, self.R
         st, sa, rule, cond = self.selections(inputs, train)
         ctx = torch.einsum("bnm,mbe->nbe", cond, sa)
         rin = torch.cat([st, ctx], dim=-1)  # [N, B, 2E]
-        outs: list[Tensor] = []
-        if train or torch.is_grad_enabled():
-            h = self._mlp(rin.reshape(1, N * B, -1).expand(R, -1, -1), self.rule, True)
-            h = h.view(R, N, B, -1)
-            for j in range(N):
-                y = torch.baddbmm(self.out[2 * j + 1], h[:, j], self.out[2 * j])  # [R, B, o]
-                outs.append(torch.einsum("rbo,br->bo", y, rule[:, j]))
-        else:  # one-hot choice: each rule only on the rows that chose it (exact)
-            chosen = rule.argmax(-1).t().reshape(-1)  # [N*B], row = (j, b)
-            flat = rin.reshape(N * B, -1)
-            h_all = flat.new_empty(N * B, self.rule[-2].shape[-1])
-            for r in torch.unique(chosen).tolist():
-                rows = (chosen == r).nonzero().squeeze(1)
-                h = flat.index_select(0, rows)
-                n = len(self.rule) // 2
-                for k in range(n):
-                    h = torch.relu(torch.addmm(self.rule[2 * k + 1][r], h, self.rule[2 * k][r]))
-                h_all[rows] = h
-            h_all = h_all.view(N, B, -1)
-            ch = chosen.view(N, B)
-            for j in range(N):
-                w, b = self.out[2 * j][ch[j]], self.out[2 * j + 1][ch[j]]  # [B, h, o], [B, 1, o]
-                outs.append(torch.baddbmm(b, h_all[j][:, None, :], w).squeeze(1))
+        outs = self._chosen_rule_outputs(rin, rule.argmax(-1))
+        if rule.requires_grad:
+            outs = self._add_selector_gradient(outs, rin, rule)
         c = self.config
         y = torch.cat(outs, dim=-1)
         return StepOutput(split_outputs(self.spec, y, c.learn_std, c.log_std_min, c.log_std_max))
+
+    def _chosen_rule_outputs(self, rin: Tensor, chosen: Tensor) -> list[Tensor]:
+        """Per slot j the output ``[B, o_j]`` of the rule each row chose (``chosen [B, N]``):
+        each rule runs only on its rows."""
+        N, B = self.N, rin.shape[1]
+        rows_rule = chosen.t().reshape(-1)  # [N*B], row = (j, b)
+        flat = rin.reshape(N * B, -1)
+        n = len(self.rule) // 2
+        h_all = flat.new_empty(N * B, self.rule[-2].shape[-1])  # every row is one rule's
+        for r in torch.unique(rows_rule).tolist():
+            rows = (rows_rule == r).nonzero().squeeze(1)
+            h = flat.index_select(0, rows)
+            for k in range(n):
+                h = torch.relu(torch.addmm(self.rule[2 * k + 1][r], h, self.rule[2 * k][r]))
+            h_all.index_copy_(0, rows, h)
+        h_all = h_all.view(N, B, -1)
+        ch = chosen.t()  # [N, B]
+        outs = []
+        for j in range(N):
+            w, b = self.out[2 * j][ch[j]], self.out[2 * j + 1][ch[j]]  # [B, h, o], [B, 1, o]
+            outs.append(torch.baddbmm(b, h_all[j][:, None, :], w).squeeze(1))
+        return outs
+
+    def _add_selector_gradient(
+        self, outs: list[Tensor], rin: Tensor, rule: Tensor
+    ) -> list[Tensor]:
+        """The straight-through rule choice's gradient: ``sum_r (rule_r - sg(rule_r)) y_r``
+        (zero in value) with every rule's output ``y_r`` computed without gradient. Equal to
+        weighting all rules' outputs by the sample (the unchosen rules' weights are zero in
+        value, so their networks get no gradient), at a third of the cost."""
+        N, B, R = self.N, rin.shape[1], self.R
+        with torch.no_grad():
+            h = self._mlp(rin.detach().reshape(1, N * B, -1).expand(R, -1, -1), self.rule, True)
+            h = h.view(R, N, B, -1)
+        zero = rule - rule.detach()  # [B, N, R], exactly zero; carries the selector gradient
+        res = []
+        for j, y in enumerate(outs):
+            with torch.no_grad():
+                y_all = torch.baddbmm(self.out[2 * j + 1], h[:, j], self.out[2 * j])  # [R, B, o]
+            res.append(y + torch.einsum("rbo,br->bo", y_all, zero[:, j]))
+        return res

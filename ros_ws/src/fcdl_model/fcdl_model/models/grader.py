@@ -158,9 +158,11 @@ class GRADERModel(DynamicsModel):
             x = emb.index_select(0, idx[:, t])  # [N, B, E]
             gi = torch.baddbmm(self.b_ih, x, self.w_ih)
             gh = torch.baddbmm(self.b_hh, h, self.w_hh)
-            r = torch.sigmoid(gi[..., :Hd] + gh[..., :Hd])
-            z = torch.sigmoid(gi[..., Hd : 2 * Hd] + gh[..., Hd : 2 * Hd])
-            cand = torch.tanh(gi[..., 2 * Hd :] + r * gh[..., 2 * Hd :])
+            # split, not sliced: a slice's backward zero-fills the whole [N, B, 3H] gradient
+            gi_rz, gi_n = gi.split((2 * Hd, Hd), dim=-1)
+            gh_rz, gh_n = gh.split((2 * Hd, Hd), dim=-1)
+            r, z = torch.sigmoid(gi_rz + gh_rz).split(Hd, dim=-1)
+            cand = torch.tanh(gi_n + r * gh_n)
             new = (1 - z) * cand + z * h
             h = torch.where(valid[:, t, None, None], new, h)  # finished sequences keep h
         h = torch.relu(h)

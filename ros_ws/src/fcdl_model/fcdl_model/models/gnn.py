@@ -53,25 +53,33 @@ class _EdgeInputGrad(torch.autograd.Function):
     (``[B, N, n]``, exactly zero) is the exact input gradient of the summed edge-network
     messages at one-hot states: for pair p = (i, j) of sample b with combination row
     ``r = idx[b, p]``, ``dL/dd[b, i, k] += g[b, i] . J[r, k]`` and
-    ``dL/dd[b, j, k] += g[b, i] . J[r, n + k]``."""
+    ``dL/dd[b, j, k] += g[b, i] . J[r, n + k]``.
+
+    The rows of pair p are ``base[p] .. base[p] + n * n - 1``: per pair one matmul of every
+    sample's ``g`` against all its combinations' Jacobians, then each sample's combination
+    is picked (dense work instead of gathering a Jacobian block per sample and pair)."""
 
     @staticmethod
-    def forward(ctx, d: Tensor, idx: Tensor, jac: Tensor, pi: Tensor, pj: Tensor) -> Tensor:  # noqa: ANN001
-        ctx.save_for_backward(idx, jac, pi, pj)
+    def forward(
+        ctx, d: Tensor, idx: Tensor, jac: Tensor, pi: Tensor, pj: Tensor, base: Tensor
+    ) -> Tensor:  # noqa: ANN001
+        ctx.save_for_backward(idx, jac, pi, pj, base)
         return d.new_zeros(d.shape[0], d.shape[1], jac.shape[-1])
 
     @staticmethod
     def backward(ctx, grad: Tensor):  # noqa: ANN001, ANN205
-        idx, jac, pi, pj = ctx.saved_tensors
-        B, N = grad.shape[0], grad.shape[1]
-        n = jac.shape[1] // 2
+        idx, jac, pi, pj, base = ctx.saved_tensors
+        B, N, E = grad.shape
+        P, two_n = pi.numel(), jac.shape[1]
+        n, C = two_n // 2, jac.shape[0] // pi.numel()
+        g = grad.index_select(1, pi).transpose(0, 1)  # [P, B, E]: the receiving node's
+        every = torch.bmm(g, jac.view(P, C * two_n, E).transpose(1, 2))  # [P, B, C * 2n]
+        local = (idx - base).t()[:, :, None, None].expand(P, B, 1, two_n)
+        val = every.view(P, B, C, two_n).gather(2, local).squeeze(2).transpose(0, 1)
         gd = grad.new_zeros(B, N, n)
-        for s in range(0, B, 64):  # chunks keep the gathered Jacobian rows small
-            rows = jac[idx[s : s + 64]]  # [b, P, 2n, E]
-            val = torch.einsum("bpke,bpe->bpk", rows, grad[s : s + 64][:, pi])
-            gd[s : s + 64].index_add_(1, pi, val[..., :n])
-            gd[s : s + 64].index_add_(1, pj, val[..., n:])
-        return gd, None, None, None, None
+        gd.index_add_(1, pi, val[..., :n])
+        gd.index_add_(1, pj, val[..., n:])
+        return gd, None, None, None, None, None
 
 
 class GNNModel(DynamicsModel):
@@ -203,7 +211,7 @@ class GNNModel(DynamicsModel):
                     if cache is not None:
                         cache["jac"] = jac
                 d = (state - state.detach()).view(B, N, -1)
-                msg = msg + _EdgeInputGrad.apply(d, idx, jac, self._pi, self._pj)
+                msg = msg + _EdgeInputGrad.apply(d, idx, jac, self._pi, self._pj, self._base)
                 # the node network sees the embeddings: a Linear of the one-hot (exact)
                 emb = torch.stack(
                     [lin(state[:, sl]) for lin, sl in zip(self.embed, self.spec.state_slices())],

@@ -9,9 +9,11 @@ checks every model of the study, not only FCDL::
     git worktree add ../study 9b81e25
     .venv/bin/python scripts/same_numbers.py ../study --models fcdl,ncd,mlp,oracle
 
-Prints one line per model (``same`` or the first record that differs) and exits 1 if any
-model differs. Each checkout runs its own ``scripts/train.py`` (one torch thread, seed 1, the
-pin's small sizes and budget: 25 warm-up and 75 CEM + update loop steps, 2 evaluations).
+Prints one line per model (``same`` or the first record whose shared values differ, with
+the differing fields; fields only one checkout records, such as a newly added metric, are
+listed but are no difference) and exits 1 if any model differs. Each checkout runs its own
+``scripts/train.py`` (one torch thread, seed 1, the pin's small sizes and budget: 25 warm-up
+and 75 CEM + update loop steps, 2 evaluations).
 """
 
 from __future__ import annotations
@@ -69,13 +71,34 @@ def run_numbers(checkout: Path, model: str, out: Path) -> list[dict[str, Any]]:
     return [_numbers(r) for r in recs if r.get("kind") in ("eval", "episode")]
 
 
-def first_difference(a: list, b: list) -> str | None:
+def _paths(a: Any, b: Any, at: str = "") -> tuple[list[str], list[str]]:
+    """``(paths whose values differ, paths present on one side only)`` of two records."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        differ: list[str] = []
+        one_side = [f"{at}{k}" for k in sorted(set(a) ^ set(b))]
+        for k in sorted(set(a) & set(b)):
+            d, o = _paths(a[k], b[k], f"{at}{k}.")
+            differ += d
+            one_side += o
+        return differ, one_side
+    return ([] if a == b else [at.rstrip(".") or "(value)"]), []
+
+
+def first_difference(a: list, b: list) -> tuple[str | None, set[str]]:
+    """The first record whose shared values differ (``None``: all equal), and the keys
+    only one checkout's records have (a new field is not a change of the numbers)."""
     if len(a) != len(b):
-        return f"{len(a)} vs {len(b)} records"
+        return f"{len(a)} vs {len(b)} records", set()
+    one_side: set[str] = set()
     for ra, rb in zip(a, b):
-        if ra != rb:
-            return f"{ra.get('kind')} record at step {ra.get('step')}"
-    return None
+        differ, only = _paths(ra, rb)
+        one_side.update(only)
+        if differ:
+            return (
+                f"{ra.get('kind')} record at step {ra.get('step')}: {', '.join(differ[:5])}",
+                one_side,
+            )
+    return None, one_side
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,9 +112,13 @@ def main(argv: list[str] | None = None) -> int:
         for model in args.models.split(","):
             a = run_numbers(ROOT, model, Path(tmp) / f"this_{model}")
             b = run_numbers(other, model, Path(tmp) / f"other_{model}")
-            diff = first_difference(a, b)
+            diff, one_side = first_difference(a, b)
             differ += diff is not None
-            print(f"{model}: {'same' if diff is None else 'differs: ' + diff} ({len(a)} records)")
+            extra = (
+                f"; fields in one checkout only: {', '.join(sorted(one_side))}" if one_side else ""
+            )
+            verdict = "same" if diff is None else "differs: " + diff
+            print(f"{model}: {verdict} ({len(a)} records{extra})")
     return 1 if differ else 0
 
 

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# The paper-budget Chemical study (issue 18), in the order its phases should finish. Every
-# phase is one scripts/reproduce.py call: finished runs are skipped (their records exist),
+# The paper-budget study (issues 18 and 12): one ordered queue of runs (rule, method, seed,
+# budget) below, served by STUDY_JOBS workers. A worker takes the first run that is neither
+# finished nor held by another worker (a per-run flock, released when its holder dies) and
+# runs it as one scripts/reproduce.py call: finished runs are skipped (their records exist),
 # interrupted ones resume from their last checkpoint, so rerunning this script continues the
-# study. Two runs side by side, one torch thread each, nice 10 (measured the fastest layout on
-# 2 cores: docs/results.md, "Thread layout").
+# study, and no core idles while runs are left (no phase barriers). Two workers, one torch
+# thread each, nice 10 (measured the fastest layout on 2 cores: docs/results.md, "Speed").
 #
 # All runs of the study use one commit's code: run this from a git worktree of that commit
 # (the records name it; the tables list the commits of their cells):
@@ -12,7 +14,8 @@
 #   cd ../study && bash scripts/study.sh /path/to/main
 #
 # Arguments: the checkout whose results/ receives the records (default: this one) and, as
-# STUDY_JOBS / STUDY_NICE / STUDY_AUTOGROUP_NICE in the environment, the layout.
+# STUDY_JOBS / STUDY_NICE / STUDY_AUTOGROUP_NICE / STUDY_QUEUE in the environment, the layout
+# and the queue.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEST="$(cd "${1:-$ROOT}" && pwd)"
@@ -28,33 +31,66 @@ cd "$ROOT"
 if [ -n "${STUDY_AUTOGROUP_NICE:-}" ] && [ -w /proc/$$/autogroup ]; then
   echo "$STUDY_AUTOGROUP_NICE" > /proc/$$/autogroup
 fi
-run() {
-  "$PY" scripts/reproduce.py --jobs "$JOBS" --nice "$NICE" --steps "${STEPS:-16100}" \
-    --root "$DEST/runs/study" --records "$DEST/results" "$@"
+run_one() {  # STEPS RULE METHOD SEED
+  "$PY" scripts/reproduce.py --jobs 1 --nice "$NICE" --steps "$1" --rules "$2" \
+    --methods "$3" --seeds "$4" --root "$DEST/runs/study" --records "$DEST/results"
 }
-# 1. full-fork: the headline comparison first, seeds interleaved
-run --rules full_fork --methods fcdl,ncd --seeds 1-3
-run --rules full_fork --methods mlp,oracle --seeds 1-3
-run --rules full_fork --methods fcdl,ncd --seeds 4-5
-# 2. full-chain
-run --rules full_chain --methods fcdl,ncd --seeds 1-3
-run --rules full_chain --methods mlp,oracle --seeds 1-3
-run --rules full_chain --methods fcdl,ncd --seeds 4-5
-# 3. fairness ablation: FCDL and NCD without the causal-order prior
-run --rules full_fork --methods fcdl_free,ncd_free --seeds 1-3
-# 4. the rewritten baselines (CDL's own networks, GRADER's GRU, NPS) and Modular: from a commit
-#    that has them (any commit whose tests/unit/test_numerics_pin.py passes unchanged computes
-#    the same FCDL numbers)
-run --rules full_fork,full_chain --methods cdl,grader,nps,modular --seeds 1-3
-# 5. Magnetic, every column of Table 1 but GRADER's (categorical only), at the Magnetic
-#    preset's 5,000 loop steps; FCDL's and NCD's sparsity weight is the one chosen without
-#    ground truth by scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS)
-STEPS=5000 run --rules magnetic --methods mlp,modular,gnn,nps,cdl,oracle,ncd,fcdl --seeds 1-3
-# 6. beyond the paper: FCDL with k-means codebook initialisation and with dead-code revival
-run --rules full_fork --methods fcdl_kmeans,fcdl_revive --seeds 1-3
-# 7. GNN at a reduced budget: at the paper's sizes one update takes 1.31 s and one CEM roll-out
-#    of 640 candidates 0.17 s (x 5 iterations) on one core here (benchmarks/results/models.json),
-#    ~2.2 s per loop step, so the full budget would need ~9 h per run; 9,000 loop steps
-#    (~5 h) is the largest that fits the ~6 h a run may take. Its table (docs/results.md,
-#    section study-tables-9000) reads every other method's full-budget runs at step 9,000.
-STEPS=9000 run --rules full_fork,full_chain --methods gnn --seeds 1-3
+# The queue, in order: "budget rules methods seeds" per line, expanded to single runs
+# (seed-major within a line, so a line's first seeds of every method come first);
+# STUDY_QUEUE replaces it (same format).
+QUEUE="${STUDY_QUEUE:-
+16100 full_fork  fcdl,ncd           1-3
+16100 full_fork  mlp,oracle         1-3
+16100 full_fork  cdl                1-3
+16100 full_fork  fcdl,ncd           4-5
+16100 full_chain fcdl,ncd           1-3
+16100 full_chain mlp,oracle,cdl     1-3
+16100 full_chain fcdl,ncd           4-5
+16100 full_fork  fcdl_free,ncd_free 1-3
+16100 full_fork  modular,grader,nps 1-3
+16100 full_chain modular,grader,nps 1-3
+5000  magnetic   mlp,modular,gnn,nps,cdl,oracle,ncd,fcdl 1-3
+16100 full_fork  fcdl_kmeans,fcdl_revive 1-3
+9000  full_fork  gnn                1-3
+9000  full_chain gnn                1-3
+}"
+# Notes on the queue. CDL (own networks), GRADER (GRU), NPS: docs/models.md. Magnetic: every
+# column of Table 1 but GRADER's (categorical only) at the Magnetic preset's 5,000 loop steps;
+# FCDL's and NCD's sparsity weight is the one chosen without ground truth by
+# scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS). fcdl_kmeans / fcdl_revive:
+# beyond the paper (k-means codebook initialisation, dead-code revival). GNN at a reduced
+# budget: ~2.2 s per loop step at the paper's sizes on one core here (benchmarks/results/
+# models.json), ~9 h per full-budget run; its table (docs/results.md, study-tables-9000) reads
+# every other method's full-budget runs at step 9,000.
+expand_queue() {  # one "budget rule method seed" line per run
+  local steps rules methods seeds seed rule method
+  while read -r steps rules methods seeds; do
+    [ -n "$steps" ] || continue
+    if [[ "$seeds" == *-* ]]; then seeds="$(seq -s, "${seeds%-*}" "${seeds#*-}")"; fi
+    for seed in ${seeds//,/ }; do
+      for rule in ${rules//,/ }; do
+        for method in ${methods//,/ }; do echo "$steps $rule $method $seed"; done
+      done
+    done
+  done <<< "$QUEUE"
+}
+LOCKS="$DEST/runs/study/.locks"
+mkdir -p "$LOCKS"
+CELLS="$(expand_queue)"
+worker() {
+  local steps rule method seed rc
+  while read -r steps rule method seed; do
+    rc=0
+    # the run's lock: held by this subshell and the run's processes (they inherit fd 9),
+    # released when they end or die; a run another worker holds is skipped (75)
+    (
+      flock -n 9 || exit 75
+      run_one "$steps" "$rule" "$method" "$seed"
+    ) 9> "$LOCKS/$rule.$method.s$seed.$steps.lock" || rc=$?
+    if [ "$rc" -ne 0 ] && [ "$rc" -ne 75 ]; then
+      echo "[study] $rule $method seed $seed ($steps steps) exited $rc" >&2
+    fi
+  done <<< "$CELLS"
+}
+for _ in $(seq "$JOBS"); do worker & done
+wait

@@ -1,0 +1,54 @@
+"""scripts/study.sh: every queued run is started exactly once across the workers, in queue
+order per worker, runs side by side, and a run another worker holds is skipped, not waited
+for (a fake interpreter stands in for scripts/reproduce.py)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _fake_python(tmp: Path) -> Path:
+    fake = tmp / "fake_python"
+    fake.write_text(textwrap.dedent("""\
+        #!/usr/bin/env bash
+        # scripts/reproduce.py --jobs 1 --nice N --steps S --rules R --methods M --seeds K ...
+        echo "start $(date +%s.%N) $9 ${11} ${13} $7" >> "$FAKE_LOG"
+        sleep 1
+        echo "end $(date +%s.%N) $9 ${11} ${13}" >> "$FAKE_LOG"
+        """))  # fmt: skip
+    fake.chmod(0o755)
+    return fake
+
+
+def test_every_run_once_two_side_by_side(tmp_path: Path) -> None:
+    log = tmp_path / "runs.log"
+    queue = "\n100 full_fork fcdl,ncd 1-2\n50 magnetic mlp 3\n"
+    env = {
+        **os.environ,
+        "STUDY_PYTHON": str(_fake_python(tmp_path)),
+        "STUDY_QUEUE": queue,
+        "STUDY_JOBS": "2",
+        "FAKE_LOG": str(log),
+    }
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    subprocess.run(["bash", str(ROOT / "scripts/study.sh"), str(dest)], env=env, check=True,
+                   timeout=60)  # fmt: skip
+    lines = [ln.split() for ln in log.read_text().splitlines()]
+    starts = [(float(t), (r, m, s)) for kind, t, r, m, s, *_ in lines if kind == "start"]
+    runs = [run for _, run in sorted(starts)]
+    expected = {("full_fork", "fcdl", "1"), ("full_fork", "ncd", "1"), ("full_fork", "fcdl", "2"),
+                ("full_fork", "ncd", "2"), ("magnetic", "mlp", "3")}  # fmt: skip
+    assert sorted(runs) == sorted(expected)  # each once
+    assert runs[:2] and set(runs[:2]) == {("full_fork", "fcdl", "1"), ("full_fork", "ncd", "1")}
+    assert runs[-1] == ("magnetic", "mlp", "3")  # queue order
+    steps = {tuple(x[2:5]): x[5] for x in lines if x[0] == "start"}
+    assert steps[("magnetic", "mlp", "3")] == "50" and steps[("full_fork", "fcdl", "1")] == "100"
+    ends = sorted(float(t) for kind, t, *_ in lines if kind == "end")
+    assert sorted(t for t, _ in starts)[1] < ends[0]  # two side by side
+    assert (dest / "runs/study/.locks").is_dir()

@@ -59,8 +59,8 @@ QUEUE="${STUDY_QUEUE:-
 # FCDL's and NCD's sparsity weight is the one chosen without ground truth by
 # scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS). fcdl_kmeans / fcdl_revive:
 # beyond the paper (k-means codebook initialisation, dead-code revival). GNN at a reduced
-# budget: ~2.2 s per loop step at the paper's sizes on one core here (benchmarks/results/
-# models.json), ~9 h per full-budget run; its table (docs/results.md, study-tables-9000) reads
+# budget: ~2.2 s per loop step at the paper's sizes on one core here (docs/results.md,
+# "Speed"), ~9 h per full-budget run; its table (docs/results.md, study-tables-9000) reads
 # every other method's full-budget runs at step 9,000.
 expand_queue() {  # one "budget rule method seed" line per run
   local steps rules methods seeds seed rule method

@@ -1,6 +1,6 @@
 """Closed loop over ROS (sim + model + cem + recorder processes) against the in-process
 evaluation with the same checkpoint and seeds, and the run's MCAP log: the custom topics,
-and beside them ``/lcg/image`` (the same graph as ``/lcg`` at every step),
+and beside them ``/lcg/image`` (on every change of the graph: the latest shows ``/lcg``'s),
 ``/lcg/codes/image`` and every node's ``/diagnostics`` with the documented keys."""
 
 from __future__ import annotations
@@ -130,9 +130,10 @@ def test_mcap_layout_and_qos_metadata(summary) -> None:
 def test_mcap_counts_match_published(run, summary) -> None:
     steps = EPISODES * 25
     expected = {"/env_spec": 1, "/state": steps + EPISODES, "/action": steps, "/lcg": steps,
-                "/lcg/image": steps, "/lcg/codes/image": 1}  # fmt: skip
+                "/lcg/codes/image": 1}  # fmt: skip
     counts = dict(summary["counts"])
     assert counts.pop("/diagnostics") >= 4  # every node at ~1 Hz (asserted per node below)
+    assert 2 <= counts.pop("/lcg/image") <= steps  # when the graph changes (test below)
     assert counts == expected
     # the summary's Statistics record; Chemical has no /scene: channels without messages
     assert summary["statistics"] == {**summary["counts"], "/scene/markers": 0,
@@ -163,17 +164,24 @@ def _stamp(msg) -> tuple[int, int]:  # noqa: ANN001
 
 
 def test_lcg_image_shows_the_lcg_of_every_step(run, decoded) -> None:
+    """An image goes out exactly when the graph changes, with the header of that step's
+    /lcg; so the latest image at every step shows that step's graph."""
     from fcdl_model.metrics import code_graphs
     from fcdl_sim.ros.convert import lcg_adjacency
     from fcdl_sim.ros.lcg_image import decode, pixels_of, read_mosaic
 
     lcgs, images = decoded["/lcg"], decoded["/lcg/image"]
+    assert len(lcgs) == EPISODES * 25
     by_stamp = {_stamp(m): m for m in images}
-    assert len(by_stamp) == len(images) == len(lcgs) == EPISODES * 25
-    for lcg in lcgs:  # the image with the header of each /lcg message decodes to its graph
-        image = by_stamp[_stamp(lcg)]
-        assert image.header.frame_id == lcg.header.frame_id == "model"
-        assert np.array_equal(decode(image), lcg_adjacency(lcg)), (lcg.episode, lcg.step)
+    assert len(by_stamp) == len(images)
+    graphs = [lcg_adjacency(m) for m in lcgs]
+    changed = [k for k, g in enumerate(graphs) if k == 0 or not np.array_equal(g, graphs[k - 1])]
+    assert [_stamp(m) for m in images] == [_stamp(lcgs[k]) for k in changed]
+    shown = None
+    for lcg, graph in zip(lcgs, graphs):  # the image a viewer shows at each step
+        shown = by_stamp.get(_stamp(lcg), shown)
+        assert shown.header.frame_id == lcg.header.frame_id == "model"
+        assert np.array_equal(decode(shown), graph), (lcg.episode, lcg.step)
     assert len({decode(m).tobytes() for m in images}) >= 2  # more than one graph is shown
 
     (codes_image,) = decoded["/lcg/codes/image"]

@@ -17,7 +17,8 @@ refused with the limit in the message (and the heap is trimmed after a large one
 services' request queues hold ``service_queue_depth`` requests so a burst is answered in full.
 
 Beside ``/lcg``: ``/lcg/image`` (``sensor_msgs/Image``, latched, same header as the ``/lcg``
-message it shows; ``fcdl_sim.ros.lcg_image`` layout) with every ``/lcg`` message, and
+message it shows; ``fcdl_sim.ros.lcg_image`` layout) with every ``/lcg`` message whose graph
+differs from the one last shown, and
 ``/lcg/codes/image`` (latched) with the decoded graph of every code of a codebook model,
 when the model is ready and again after online updates (``publish_lcg_image``);
 ``/diagnostics`` every ``diagnostics_period`` s (``DIAGNOSTIC_KEYS["model_node"]``). Their
@@ -77,7 +78,7 @@ DEFAULTS = {
     "device": "cpu",
     "torch_threads": 1,
     "publish_lcg": True,
-    "publish_lcg_image": True,  # /lcg/image with every /lcg, /lcg/codes/image (latched)
+    "publish_lcg_image": True,  # /lcg/image when the graph changes, /lcg/codes/image (latched)
     "rollout_memo": True,
     "online_learning": False,
     "batch_size": 32,
@@ -221,6 +222,7 @@ class ModelNode(Node):
         self.image_errors = 0
         self.image_pubs: tuple | None = None  # (/lcg/image, /lcg/codes/image) publishers
         self.graph_images = GraphImages()  # each distinct graph rendered once
+        self._image_graph: tuple | None = None  # the graph of the last /lcg/image queued
         self.checkpoint_sha256 = ""
         self._rollout_window = Window()
         self._lcg_rate, self._rollout_rate = RateMeter(), RateMeter()
@@ -467,8 +469,14 @@ class ModelNode(Node):
         self._flush_lcg()
 
     def _graph_image(self, adjacency: np.ndarray, lcg: LocalCausalGraph) -> Image | None:
-        """The ``/lcg/image`` of one graph, with the header of its ``/lcg`` message."""
+        """The ``/lcg/image`` of one graph, with the header of its ``/lcg`` message; None
+        when the graph is the one last shown (the topic is latched: a viewer keeps showing
+        it, and an unchanged image would cost every reader a message per step)."""
         if self.image_pubs is None:
+            return None
+        graph = np.asarray(adjacency).astype(bool)
+        key = graph.shape, graph.tobytes()
+        if key == self._image_graph:
             return None
         try:
             img = self.graph_images.message(adjacency)
@@ -477,6 +485,7 @@ class ModelNode(Node):
             self.get_logger().error(f"/lcg/image not built: {exc}", throttle_duration_sec=10.0)
             return None
         img.header = lcg.header
+        self._image_graph = key
         return img
 
     def _publish_code_graphs(self) -> None:

@@ -200,7 +200,7 @@ class _MaskedMax(torch.autograd.Function):
                 arg.masked_fill_(better, i)
                 best = torch.where(better, cand, best)
         ctx.save_for_backward(arg)
-        return best
+        return best.clone() if best is feats[0] else best  # never an input as the output
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:  # noqa: ANN001

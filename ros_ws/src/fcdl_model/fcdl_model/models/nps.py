@@ -186,7 +186,7 @@ class NPSModel(DynamicsModel):
         """The straight-through rule choice's gradient: ``sum_r (rule_r - sg(rule_r)) y_r``
         (zero in value) with every rule's output ``y_r`` computed without gradient. Equal to
         weighting all rules' outputs by the sample (the unchosen rules' weights are zero in
-        value, so their networks get no gradient), at a third of the cost."""
+        value, so their networks get no gradient); the update takes about half the CPU."""
         N, B, R = self.N, rin.shape[1], self.R
         with torch.no_grad():
             h = self._mlp(rin.detach().reshape(1, N * B, -1).expand(R, -1, -1), self.rule, True)

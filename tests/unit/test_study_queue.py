@@ -1,6 +1,7 @@
 """scripts/study.sh: every queued run is started exactly once across the workers, in queue
 order per worker, runs side by side, and a run another worker holds is skipped, not waited
-for (a fake interpreter stands in for scripts/reproduce.py)."""
+for (a fake interpreter stands in for scripts/reproduce.py, skipping finished runs as it
+does: a worker reaching a run another one just finished finds it done)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,11 @@ def _fake_python(tmp: Path) -> Path:
     fake.write_text(textwrap.dedent("""\
         #!/usr/bin/env bash
         # scripts/reproduce.py --jobs 1 --nice N --steps S --rules R --methods M --seeds K ...
+        done="$FAKE_LOG.$9.${11}.${13}.done"
+        [ -e "$done" ] && exit 0  # like reproduce.py: a finished run is skipped
         echo "start $(date +%s.%N) $9 ${11} ${13} $7" >> "$FAKE_LOG"
         sleep 1
+        touch "$done"
         echo "end $(date +%s.%N) $9 ${11} ${13}" >> "$FAKE_LOG"
         """))  # fmt: skip
     fake.chmod(0o755)

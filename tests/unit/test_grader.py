@@ -93,3 +93,54 @@ def test_graph_masks_predictions_and_needs_categorical_specs() -> None:
         build_model("grader", mixed_spec())
     with pytest.raises(ConfigError, match="p_value"):
         build_model("grader", chemical_spec(), {"p_value": 1.5})
+
+
+def _loss_and_grads(model: torch.nn.Module, batch) -> tuple[float, list[torch.Tensor]]:  # noqa: ANN001
+    model.zero_grad()
+    model._gen = None  # the same sampling noise for every call
+    loss, _ = model.loss(batch)
+    loss.backward()
+    return float(loss.detach()), [p.grad.clone() for p in model.parameters()]
+
+
+def _double_batch(batch):  # noqa: ANN001, ANN202
+    from fcdl_model import SequenceBatch
+
+    return SequenceBatch(batch.state.double(), batch.actions.double(), batch.next_states.double())
+
+
+def test_table_path_equals_dense_path_with_rollout_gradients(monkeypatch) -> None:  # noqa: ANN001
+    """One-hot lookups of embeddings and input gates (with the zero-valued Jacobian terms
+    for the straight-through samples of steps 2-3) give the dense GRUs' loss, every
+    parameter gradient and the evaluation roll-out; without the Jacobian terms the
+    gradients differ (so the terms matter)."""
+    from fcdl_model.models import grader
+    from test_models_toydata import toy_batch
+
+    model = build_model("grader", toy_spec(), SMALL["grader"], seed=0).double()
+    with torch.no_grad():  # a sparse graph: nodes with 0, 1 and several parents
+        model.edges[1, 3:N] = False
+        model.edges[2] = torch.eye(N + 1, dtype=torch.bool)[2]
+    batch = _double_batch(toy_batch(8, 3, torch.Generator().manual_seed(0)))
+    s, acts = batch.state, batch.actions
+    table = _loss_and_grads(model, batch)
+    table_roll = model.rollout(s, acts).states
+    monkeypatch.setattr(grader, "exact_one_hot", lambda x: False)
+    model.rollout_memo = None
+    dense = _loss_and_grads(model, batch)
+    assert torch.allclose(model.rollout(s, acts).states, table_roll)
+    assert table[0] == pytest.approx(dense[0], abs=1e-12)
+    for g1, g2 in zip(table[1], dense[1]):
+        assert torch.allclose(g1, g2, atol=1e-12)
+    monkeypatch.undo()
+    real = model._tables
+
+    def no_jacobian() -> dict:
+        t = dict(real())
+        t["emb_jac"], t["gate_jac"] = t["emb_jac"] * 0, t["gate_jac"] * 0
+        return t
+
+    monkeypatch.setattr(model, "_tables", no_jacobian)
+    wrong = _loss_and_grads(model, batch)
+    assert wrong[0] == pytest.approx(dense[0], abs=1e-12)  # the terms are zero-valued
+    assert not all(torch.allclose(g1, g2) for g1, g2 in zip(wrong[1], dense[1]))

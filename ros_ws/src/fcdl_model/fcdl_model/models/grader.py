@@ -18,18 +18,29 @@ Dynamics ("GRU-SCM"): every input variable has an embedding ``ReLU(Linear(x_i))`
 embeddings of its parents in the graph (states, then action, in index order; its own
 embedding is the initial hidden state), then ReLU and its own output layer.
 Categorical specs only (the chi-square tests; the paper reports GRADER for Chemical only).
+
+Speed (the same function; equal up to float rounding, tested in float64): when every input
+is exactly one-hot, an input's embedding and its GRU input-gate pre-activation
+``emb_i W_ih[j] + b_ih[j]`` take one of n_i values, so both are tables computed once per
+call (in evaluation once per weights: :mod:`fcdl_model.table_cache`) and looked up; that
+removes half of the GRU's matmuls. State inputs that need a gradient (straight-through
+samples of training roll-outs) add a zero-valued term ``(x - sg(x)) J[c]`` with the
+per-class Jacobian, which supplies the exact input gradient (as in :mod:`.cdl_net`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor, nn
 
-from ..base import DynamicsModel, SequenceBatch, StepOutput
+from .. import table_cache
+from ..base import DynamicsModel, SequenceBatch, StepOutput, exact_one_hot
 from ..config import ConfigError, GRADERConfig
 from .mlp import split_outputs
 
@@ -144,19 +155,96 @@ class GRADERModel(DynamicsModel):
         self._plan = (key, plan)
         return plan
 
+    # ------------------------------------------------------------------ tables
+    def shared_tables(self, key: tuple | None = None) -> contextlib.AbstractContextManager[None]:
+        """Reuse the per-class tables within a call (evaluation: across calls)."""
+        return table_cache.shared_tables(self, key)
+
+    def _tables(self) -> dict[str, Tensor]:
+        """Per-class tables (class c of input i at row ``offset[i] + c``): ``emb
+        [sum n_i, E]`` and ``gate [N, sum n_i, 3H]`` = ``emb W_ih[j] + b_ih[j]``; and,
+        detached, their Jacobians w.r.t. the one-hot input of every state variable i, row
+        ``c * w + k`` (class c, component k; w = the widest state input, zero-padded):
+        ``emb_jac [N, w*w, E]`` and ``gate_jac [N + 1, N, w*w, 3H]`` (parent i, node j;
+        entry N is zero, for action parents: actions never carry a gradient)."""
+        cache = getattr(self, "_cache", None)
+        if cache is not None and "grader" in cache:
+            return cache["grader"]
+        N = self.N
+        pre = [w + b for w, b in zip(self.emb_w, self.emb_b)]  # [n_i, E]
+        emb = torch.relu(torch.cat(pre))
+        gate = torch.baddbmm(self.b_ih, emb[None].expand(N, -1, -1), self.w_ih)
+        with torch.no_grad():
+            w = max(self.widths[:N])
+            jac = emb.new_zeros(N, w * w, emb.shape[1])
+            for i, (p, wt) in enumerate(zip(pre[:N], self.emb_w[:N])):
+                n = wt.shape[0]
+                j = jac[i].view(w, w, -1)
+                j[:n, :n] = (p > 0)[:, None, :] * wt[None]
+            gate_jac = gate.new_zeros(N + 1, N, w * w, gate.shape[-1])
+            gate_jac[:N] = torch.einsum("ire,jeg->ijrg", jac, self.w_ih)
+        tables = {"emb": emb, "gate": gate, "emb_jac": jac, "gate_jac": gate_jac}
+        if cache is not None:
+            cache["grader"] = tables
+        return tables
+
+    def _embed(self, inputs: Tensor) -> tuple[Tensor, Callable[[Tensor], Tensor]]:
+        """Input embeddings ``[Nin, B, E]`` and ``gate(parents [N]) -> [N, B, 3H]``, the
+        GRU input-gate pre-activations of every node j for its parent ``parents[j]``."""
+        parts, s = [], 0
+        for width in self.widths:
+            parts.append(inputs[:, s : s + width])
+            s += width
+        if all(exact_one_hot(x) for x in parts):
+            return self._embed_tables(parts)
+        emb = torch.stack([
+            torch.relu(torch.addmm(b, x, w)) for x, w, b in zip(parts, self.emb_w, self.emb_b)
+        ])  # fmt: skip
+
+        def gate(parents: Tensor) -> Tensor:
+            return torch.baddbmm(self.b_ih, emb.index_select(0, parents), self.w_ih)
+
+        return emb, gate
+
+    def _embed_tables(self, parts: list[Tensor]) -> tuple[Tensor, Callable[[Tensor], Tensor]]:
+        """:meth:`_embed` for exactly one-hot inputs: lookups, plus the zero-valued
+        input-gradient terms of state inputs that need a gradient."""
+        N, B = self.N, parts[0].shape[0]
+        tab = self._tables()
+        n = torch.tensor(self.widths, device=parts[0].device)
+        rows = torch.stack([x.detach().argmax(-1) for x in parts]) + (n.cumsum(0) - n)[:, None]
+        emb = tab["emb"].index_select(0, rows.reshape(-1)).view(len(parts), B, -1)
+        node = torch.arange(N, device=rows.device)
+        gate_rows = tab["gate"].reshape(-1, tab["gate"].shape[-1])  # row j * R + class row
+        R = tab["gate"].shape[1]
+        outer = None
+        if torch.is_grad_enabled() and any(x.requires_grad for x in parts[:N]):
+            w = int(tab["emb_jac"].shape[1] ** 0.5)
+            outer = parts[0].new_zeros(N + 1, B, w, w)  # entry N: no gradient (actions)
+            for i, x in enumerate(parts[:N]):
+                hot = x.detach()  # outer[i, b, c, k] = hot[b, c] * (x - hot)[b, k] = 0
+                outer[i, :, : x.shape[1], : x.shape[1]] = hot[:, :, None] * (x - hot)[:, None]
+            outer = outer.view(N + 1, B, w * w)
+            emb = torch.cat([emb[:N] + torch.bmm(outer[:N], tab["emb_jac"]), emb[N:]])
+
+        def gate(parents: Tensor) -> Tensor:
+            g = gate_rows.index_select(0, (rows.index_select(0, parents) + node[:, None] * R)
+                                       .view(-1)).view(N, B, -1)  # fmt: skip
+            if outer is None:
+                return g
+            src = torch.where(parents < N, parents, N)
+            return g + torch.bmm(outer.index_select(0, src), tab["gate_jac"][src, node])
+
+        return emb, gate
+
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
         N = self.N
-        emb, s = [], 0
-        for w, b, width in zip(self.emb_w, self.emb_b, self.widths):
-            emb.append(torch.relu(torch.addmm(b, inputs[:, s : s + width], w)))
-            s += width
-        emb = torch.stack(emb)  # [Nin, B, E]
+        emb, gate = self._embed(inputs)  # [Nin, B, E]
         idx, valid, steps = self._parents()
         h = emb[:N]  # own embedding as the initial hidden state, [N, B, H]
         Hd = h.shape[-1]
         for t in range(steps):
-            x = emb.index_select(0, idx[:, t])  # [N, B, E]
-            gi = torch.baddbmm(self.b_ih, x, self.w_ih)
+            gi = gate(idx[:, t])
             gh = torch.baddbmm(self.b_hh, h, self.w_hh)
             # split, not sliced: a slice's backward zero-fills the whole [N, B, 3H] gradient
             gi_rz, gi_n = gi.split((2 * Hd, Hd), dim=-1)

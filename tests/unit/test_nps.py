@@ -34,7 +34,9 @@ def test_table6_defaults_and_magnetic_rules() -> None:
 def _all_rules_weighted(model, rin: torch.Tensor, rule: torch.Tensor) -> list[torch.Tensor]:  # noqa: ANN001
     """The reference: every rule on every row, weighted by the (straight-through) choice."""
     N, B, R = model.N, rin.shape[1], model.R
-    h = model._mlp(rin.reshape(1, N * B, -1).expand(R, -1, -1), model.rule, True)
+    h = rin.reshape(1, N * B, -1).expand(R, -1, -1)
+    for k in range(len(model.rule) // 2):  # every rule's MLP, ReLU after every layer
+        h = torch.relu(torch.baddbmm(model.rule[2 * k + 1], h, model.rule[2 * k]))
     h = h.view(R, N, B, -1)
     return [
         torch.einsum(
@@ -46,8 +48,8 @@ def _all_rules_weighted(model, rin: torch.Tensor, rule: torch.Tensor) -> list[to
     ]
 
 
-@pytest.mark.parametrize("train", [True, False])
-def test_chosen_rules_equal_all_rules_weighted(train: bool) -> None:
+@pytest.mark.parametrize("train,distinct", [(True, False), (True, True), (False, False)])
+def test_chosen_rules_equal_all_rules_weighted(train: bool, distinct: bool) -> None:
     """Each rule run only on the rows that chose it (plus, in training, the selector's
     straight-through term from every rule's output without gradient) gives the outputs and
     every gradient (parameters, inputs) of weighting all rules' outputs by the choice."""
@@ -59,8 +61,11 @@ def test_chosen_rules_equal_all_rules_weighted(train: bool) -> None:
     assert len(torch.unique(rule.argmax(-1))) > 1  # several rules in use
     rin = torch.cat([st, torch.einsum("bnm,mbe->nbe", cond, sa)], dim=-1)
     ours = model._chosen_rule_outputs(rin, rule.argmax(-1))
-    if train:
-        ours = model._add_selector_gradient(ours, rin, rule)
+    if train:  # distinct: every rule runs once per distinct row (keys of the classes)
+        keys = model._rule_row_keys(x, cond) if distinct else None
+        if distinct:
+            assert keys is not None and 0 < torch.unique(keys).numel() < keys.numel()
+        ours = model._add_selector_gradient(ours, rin, rule, keys)
     ref = _all_rules_weighted(model, rin, rule)
     wrt = [x, *model.parameters()]
     up = [torch.randn(o.shape, generator=torch.Generator().manual_seed(j), dtype=o.dtype)

@@ -31,8 +31,9 @@ import torch.nn.functional as Fn
 from fcdl_sim.spec import FactoredSpec
 from torch import Tensor, nn
 
-from ..base import DynamicsModel, StepOutput
+from ..base import DynamicsModel, StepOutput, exact_one_hot
 from ..config import NPSConfig
+from ..rollout_memo import first_rows
 from .cdl_net import _layer
 from .mlp import split_outputs
 
@@ -102,12 +103,12 @@ class NPSModel(DynamicsModel):
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
-    def _mlp(x: Tensor, params: nn.ParameterList, relu_last: bool = False) -> Tensor:
+    def _mlp(x: Tensor, params: nn.ParameterList) -> Tensor:
         n = len(params) // 2
         for k in range(n):
             w, b = params[2 * k], params[2 * k + 1]
             x = torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
-            if k < n - 1 or relu_last:
+            if k < n - 1:
                 x = torch.relu(x)
         return x
 
@@ -153,7 +154,7 @@ class NPSModel(DynamicsModel):
         rin = torch.cat([st, ctx], dim=-1)  # [N, B, 2E]
         outs = self._chosen_rule_outputs(rin, rule.argmax(-1))
         if rule.requires_grad:
-            outs = self._add_selector_gradient(outs, rin, rule)
+            outs = self._add_selector_gradient(outs, rin, rule, self._rule_row_keys(inputs, cond))
         c = self.config
         y = torch.cat(outs, dim=-1)
         return StepOutput(split_outputs(self.spec, y, c.learn_std, c.log_std_min, c.log_std_max))
@@ -180,21 +181,75 @@ class NPSModel(DynamicsModel):
             outs.append(torch.baddbmm(b, h_all[j][:, None, :], w).squeeze(1))
         return outs
 
+    def _rule_row_keys(self, inputs: Tensor, cond: Tensor) -> Tensor | None:
+        """An integer per rule-network row ``(j, b)``, ``[N, B]``, equal exactly when the
+        rows' inputs ``[feature_j, context feature]`` are: (j, class of j, chosen slot,
+        its class). None unless every state variable and the one action are categorical
+        and given exactly one-hot (then the features are functions of the classes)."""
+        spec = self.spec
+        if len(spec.action) != 1 or any(
+            v.kind != "categorical" for v in (*spec.state, *spec.action)
+        ):
+            return None
+        sw = spec.state_width
+        parts = [inputs[:, sl] for sl in spec.state_slices()] + [inputs[:, sw:]]
+        if not all(exact_one_hot(x.detach()) for x in parts):
+            return None
+        cls = torch.stack([x.detach().argmax(-1) for x in parts])  # [N + 1, B], action last
+        slot_cls = torch.cat([cls[-1:], cls[:-1]])  # in slot order: the action, then states
+        slot = cond.detach().argmax(-1).t()  # [N, B]
+        C = max(v.n for v in (*spec.state, *spec.action))
+        j = torch.arange(self.N, device=inputs.device)[:, None]
+        return ((j * C + cls[:-1]) * (self.N + 1) + slot) * C + slot_cls.gather(0, slot)
+
     def _add_selector_gradient(
-        self, outs: list[Tensor], rin: Tensor, rule: Tensor
+        self, outs: list[Tensor], rin: Tensor, rule: Tensor, keys: Tensor | None = None
     ) -> list[Tensor]:
         """The straight-through rule choice's gradient: ``sum_r (rule_r - sg(rule_r)) y_r``
         (zero in value) with every rule's output ``y_r`` computed without gradient. Equal to
         weighting all rules' outputs by the sample (the unchosen rules' weights are zero in
-        value, so their networks get no gradient); the update takes about half the CPU."""
-        N, B, R = self.N, rin.shape[1], self.R
-        with torch.no_grad():
-            h = self._mlp(rin.detach().reshape(1, N * B, -1).expand(R, -1, -1), self.rule, True)
-            h = h.view(R, N, B, -1)
+        value, so their networks get no gradient); the update takes about half the CPU.
+        With ``keys`` (:meth:`_rule_row_keys`) each distinct row runs once."""
+        N, B = self.N, rin.shape[1]
+        flat = rin.detach().reshape(N * B, -1)
+        if keys is None:
+            inverse = torch.arange(N * B, device=rin.device).view(N, B)
+            counts = [B] * N
+        else:  # sorted distinct keys: node j's rows come before node j + 1's
+            uniq, inverse = torch.unique(keys.reshape(-1), sorted=True, return_inverse=True)
+            first = first_rows(inverse, uniq.numel())  # row j * B + b
+            flat = flat.index_select(0, first)
+            counts = torch.bincount(first // B, minlength=N).tolist()
+            inverse = inverse.view(N, B)
+        h = self._every_rule_hidden(flat)  # [R, rows, D]
         zero = rule - rule.detach()  # [B, N, R], exactly zero; carries the selector gradient
-        res = []
+        res, start = [], 0
         for j, y in enumerate(outs):
             with torch.no_grad():
-                y_all = torch.baddbmm(self.out[2 * j + 1], h[:, j], self.out[2 * j])  # [R, B, o]
+                hj = h[:, start : start + counts[j]]
+                y_all = torch.baddbmm(self.out[2 * j + 1], hj, self.out[2 * j])  # [R, U_j, o]
+                y_all = y_all.index_select(1, inverse[j] - start)  # [R, B, o]
+            start += counts[j]
             res.append(y + torch.einsum("rbo,br->bo", y_all, zero[:, j]))
         return res
+
+    @torch.no_grad()
+    def _every_rule_hidden(self, x: Tensor) -> Tensor:
+        """Every rule's last hidden layer for every row, ``[R, rows, D]`` (no gradient): the
+        biases folded into the matmuls by a column of ones beside each layer's input (no
+        bias broadcast copy), the ReLU written straight into the next layer's input, and
+        the first layer, whose input all rules share, as one matmul."""
+        R, rows = self.R, x.shape[0]
+        n = len(self.rule) // 2
+        ones = x.new_ones(rows, 1)
+        w, b = self.rule[0], self.rule[1]  # [R, in, D], [R, 1, D]
+        D = w.shape[-1]
+        first = torch.cat([w, b], 1).permute(1, 0, 2).reshape(w.shape[1] + 1, R * D)
+        h = torch.mm(torch.cat([x, ones], 1), first).view(rows, R, D).transpose(0, 1)
+        for k in range(1, n):
+            w, b = self.rule[2 * k], self.rule[2 * k + 1]
+            buf = x.new_empty(R, rows, h.shape[-1] + 1)
+            buf[..., -1] = 1.0
+            torch.clamp_min(h, 0.0, out=buf[..., :-1])
+            h = torch.bmm(buf, torch.cat([w, b], 1))
+        return h.relu_() if h.is_contiguous() else torch.relu(h)

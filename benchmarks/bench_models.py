@@ -56,6 +56,18 @@ def _one_hot(idx: torch.Tensor, n: int) -> torch.Tensor:
     return Fn.one_hot(idx, n).float().reshape(*idx.shape[:-1], -1)
 
 
+def update_gflop(model, batch: SequenceBatch, opt: torch.optim.Optimizer) -> float:  # noqa: ANN001
+    """Matmul-class GFLOP of one ``train_step`` (forward, backward, optimizer), counted by
+    ``torch.utils.flop_counter.FlopCounterMode``: a floor on the update's time at a given
+    GFLOP/s (elementwise work and overhead come on top)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        model.train_step(batch, opt)
+    return round(counter.get_total_flops() / 1e9, 3)
+
+
 def bench_model(name: str, reps: int, seed: int = 0) -> dict:
     """Timings of one model (random clean Chemical inputs)."""
     spec = chemical_spec()
@@ -79,6 +91,7 @@ def bench_model(name: str, reps: int, seed: int = 0) -> dict:
     rollout = _time(lambda: model.rollout(starts, acts), reps=3 if slow else 3 * reps, warmup=1)
     out = {
         "parameters": sum(p.numel() for p in model.parameters()),
+        "update_gflop": update_gflop(model, batch, opt),
         "update": update,
         "predict_640": predict,
         "rollout_640x3": rollout,
@@ -124,7 +137,8 @@ def main() -> None:
             print(
                 f"threads {threads} {name:8s} update {u['min_ms']:8.1f} ms  predict "
                 f"{p['min_ms']:7.2f} ms  rollout {ro['min_ms']:7.2f} ms (min wall); cpu "
-                f"{u['cpu_ms']:.1f} / {p['cpu_ms']:.2f} / {ro['cpu_ms']:.2f}",
+                f"{u['cpu_ms']:.1f} / {p['cpu_ms']:.2f} / {ro['cpu_ms']:.2f}; update "
+                f"{r['update_gflop']:.1f} GFLOP",
                 flush=True,
             )
         loads[str(threads)]["after"] = [round(x, 2) for x in os.getloadavg()]
@@ -142,6 +156,7 @@ def main() -> None:
         "min wall is the least disturbed repetition",
         "workload": {
             "update": "train_step on 256 sequences x 3 steps (loss+backward+clip+Adam)",
+            "update_gflop": "matmul-class GFLOP of one update (torch FlopCounterMode)",
             "predict_640": "predict() on 640 clean one-hot (state, action) rows, eval mode",
             "rollout_640x3": "rollout() of 640 candidates (10 start states x 64), H = 3",
         },

@@ -103,8 +103,44 @@ def bench_model(name: str, reps: int, seed: int = 0) -> dict:
     return out
 
 
+LABELS = {
+    "fcdl": "FCDL", "ncd": "NCD", "oracle": "Oracle", "mlp": "MLP", "modular": "Modular",
+    "cdl": "CDL (own networks)", "nps": "NPS", "grader": "GRADER (GRU)", "gnn": "GNN",
+}  # fmt: skip
+
+
+def markdown_table(results: dict) -> str:
+    """The docs' table of a results file: per model update / predict / roll-out (min wall ms,
+    1 / 2 threads), the update's GFLOP and GFLOP/s at one thread, and its ratio to FCDL's."""
+
+    def ms(v: float) -> str:
+        return f"{v:,.0f}" if v >= 100 else f"{v:.3g}"
+
+    one, two = results["by_threads"]["1"], results["by_threads"].get("2", {})
+    base = one["fcdl"]["update"]["min_ms"] if "fcdl" in one else None
+    rows = [
+        "| model | update, 1 / 2 threads | predict 640, 1 / 2 threads | rollout 640 × 3, 1 / 2 "
+        "threads | update GFLOP (GFLOP/s, 1 thread) | update ÷ FCDL's, 1 thread |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in one.items():
+        cells = []
+        for key in ("update", "predict_640", "rollout_640x3"):
+            t1 = r[key]["min_ms"]
+            t2 = two.get(name, {}).get(key, {}).get("min_ms")
+            cells.append(ms(t1) + ("" if t2 is None else f" / {ms(t2)}"))
+        gf = r.get("update_gflop")
+        rate = "—" if gf is None else f"{gf:.1f} ({gf / r['update']['min_ms'] * 1000:.0f})"
+        ratio = "—" if base is None else f"{r['update']['min_ms'] / base:.1f}"
+        rows.append(f"| {LABELS.get(name, name)} | " + " | ".join([*cells, rate, ratio]) + " |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--table", metavar="RESULTS", help="print the docs' markdown table of a results file"
+    )
     ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
     ap.add_argument("--reps", type=int, default=10)
     ap.add_argument("--models", default=",".join(MODEL_NAMES))
@@ -117,6 +153,9 @@ def main() -> None:
         "default: glibc's defaults (fresh pages for large tensors)",
     )
     args = ap.parse_args()
+    if args.table:
+        print(markdown_table(json.loads(Path(args.table).read_text())))
+        return
     if args.malloc == "keep":
         from fcdl_model.runtime import keep_freed_memory
 

@@ -96,6 +96,34 @@ def test_longer_runs_enter_a_smaller_budget_truncated() -> None:
     assert report.section_name(report.FULL_BUDGET) == "study-tables"
 
 
+def test_global_graph_table_reads_the_recorded_graphs() -> None:
+    """SHD at the fixed steps and the last evaluation's SHD / missing / extra, over the seeds
+    whose evaluations record a graph; methods without one get no row."""
+    recs = []
+    for seed, shds in ((1, (20, 12, 8, 6)), (2, (18, 10, 6, 4))):
+        r = {**_record(seed, [1.0] * 4, [0.1] * 4), "method": "grader", "total_steps": 9000,
+             "finished_step": 9000}  # fmt: skip
+        for e, shd, step in zip(r["evals"], shds, (1000, 4000, 8000, 9000)):
+            e["step"] = step
+            graph = {"shd": shd, "missing": 1, "extra": shd - 1}
+            e["model"] = {**e["model"], "global_graph": graph}
+        recs.append(r)
+    plain = {**_record(3, [1.0] * 4, [0.1] * 4), "total_steps": 9000, "finished_step": 9000}
+    for e, step in zip(plain["evals"], (1000, 4000, 8000, 9000)):
+        e["step"] = step
+    groups = report.group([*recs, plain], 9000)
+    rows = report.global_graph_table(groups, "full_fork")
+    assert len(rows) == 3 and rows[0].startswith("| method | seeds | SHD at 1,000 |")
+    cells = [c.strip() for c in rows[2].split("|")[1:-1]]
+    assert cells[:2] == ["grader", "1,2"]
+    assert cells[2].startswith("19.00 ± 1.41")  # step 1,000: SHD 20 and 18
+    assert cells[4].startswith("7.00 ± 1.41")  # step 8,000
+    assert cells[5].startswith("5.00 ± 1.41") and cells[7].startswith("4.00 ± 1.41")
+    assert cells[6].startswith("1.00 ± 0.00")
+    assert cells[3].startswith("11.00 ± 1.41")  # step 4,000
+    assert "The one learned graph" in report.study_markdown([*recs, plain], 9000)
+
+
 def test_docs_results_tables_equal_the_committed_records() -> None:
     doc = (ROOT / "docs" / "results.md").read_text()
     recs = load_records(ROOT / "results")

@@ -320,6 +320,39 @@ def difference_table(groups, rule: str, how: str) -> list[str]:
     return lines
 
 
+GRAPH_STEPS = (1000, 4000, 8000)  # loop steps of the global-graph table's SHD columns
+
+
+def _global_graph(ev: Mapping[str, Any]) -> Mapping[str, Any] | None:
+    return (ev.get("model") or {}).get("global_graph")
+
+
+def global_graph_table(groups, rule: str) -> list[str]:
+    """The learned graph of the methods with one graph for every sample (CDL, GRADER; Oracle
+    as the check: its graph is the true one) against the true global graph: SHD over every
+    entry at the loop steps of ``GRAPH_STEPS`` and at the last evaluation, and the last
+    evaluation's missing and extra edges, over the seeds whose evaluations record it."""
+    lines: list[str] = []
+    for m in _methods(groups, rule):
+        recs = [r for r in groups[(rule, m)] if any(_global_graph(e) for e in r["evals"])]
+        if not recs:
+            continue
+        cells = []
+        for step in GRAPH_STEPS:
+            vals = [g["shd"] for r in recs for e in r["evals"]
+                    if e["step"] == step and (g := _global_graph(e))]  # fmt: skip
+            cells.append(_fmt(summarize(vals), False))
+        last = [g for r in recs if (g := _global_graph(r["evals"][-1]))]
+        for key in ("shd", "missing", "extra"):
+            cells.append(_fmt(summarize([g[key] for g in last]), False))
+        lines.append(f"| {m} | {_seeds(recs)} | " + " | ".join(cells) + " |")
+    if not lines:
+        return []
+    steps = " | ".join(f"SHD at {s:,}" for s in GRAPH_STEPS)
+    head = f"| method | seeds | {steps} | SHD, last | missing, last | extra, last |"
+    return [head, "|---|---|" + "---|" * (len(GRAPH_STEPS) + 3), *lines]
+
+
 def provenance_lines(groups) -> list[str]:
     """Commits, machines, thread counts, loads and wall times of the runs in the tables."""
     commits: dict[str, list[str]] = {}
@@ -414,6 +447,16 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
                 ]
         if magnetic:
             lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
+    for rule in sorted({r for r, _ in groups}):
+        graphs = global_graph_table(groups, rule)
+        if graphs:
+            lines += [
+                f"#### The one learned graph against the true global graph, {rule} "
+                "(methods with one graph for every sample)",
+                "",
+                *graphs,
+                "",
+            ]
     return "\n".join(lines) + "\n"
 
 

@@ -182,33 +182,40 @@ class CDLNetwork(nn.Module):
 
 class _MaskedMax(torch.autograd.Function):
     """Element-wise max over the inputs each head may use; the gradient goes to the input
-    that attained the max. A running max over the per-input ``[B, N, F]`` tensors (exactly
-    ``amax`` of the stacked ``-inf``-filled features, and its gradient where nothing ties),
-    ~20 % faster per CDL update than stacking them into ``[B, Nin, N, F]``."""
+    that attained the max. A running in-place max over the per-input ``[B, N, F]`` tensors
+    (exactly ``amax`` of the stacked ``-inf``-filled features), and in backward each input's
+    gradient where it equals the max (``amax``'s gradient where nothing ties; with ties every
+    tied input gets it). Cheaper than stacking into ``[B, Nin, N, F]`` or tracking the
+    arg-max in forward (one pass per unmasked input instead of four)."""
 
     @staticmethod
     def forward(ctx, allowed: Tensor, *feats: Tensor) -> Tensor:  # noqa: ANN001
-        best = arg = None
+        best = None
         for i, f in enumerate(feats):
             keep = allowed[..., i, None]  # [B|1, N, 1]
             cand = f if bool(keep.all()) else f.masked_fill(~keep, float("-inf"))
             if best is None:
-                best = cand
-                arg = torch.zeros(cand.shape, dtype=torch.uint8, device=cand.device)
+                best = cand.clone() if cand is f else cand  # never an input as the output
             else:
-                better = cand > best
-                arg.masked_fill_(better, i)
-                best = torch.where(better, cand, best)
-        ctx.save_for_backward(arg)
-        return best.clone() if best is feats[0] else best  # never an input as the output
+                torch.maximum(best, cand, out=best)
+        ctx.save_for_backward(allowed, best, *feats)
+        return best
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:  # noqa: ANN001
-        (arg,) = ctx.saved_tensors
-        n_in = len(ctx.needs_input_grad) - 1
-        per_input = grad.new_zeros((n_in, *grad.shape))
-        per_input.scatter_(0, arg[None].long(), grad[None])
-        return (None, *per_input.unbind(0))
+        allowed, best, *feats = ctx.saved_tensors
+        out: list[Tensor | None] = [None]
+        zero = grad.new_zeros(())
+        for i, f in enumerate(feats):
+            if not ctx.needs_input_grad[i + 1]:
+                out.append(None)
+                continue
+            hit = f == best
+            keep = allowed[..., i, None]
+            if not bool(keep.all()):
+                hit &= keep
+            out.append(torch.where(hit, grad, zero))
+        return tuple(out)
 
 
 def masked_max(allowed: Tensor, feats: Sequence[Tensor]) -> Tensor:

@@ -159,7 +159,8 @@ class CDLNetwork(nn.Module):
                     hot = x.detach()
                     d = x - hot  # exactly zero; carries the input gradient
                     outer = (hot[:, :, None] * d[:, None, :]).reshape(B, -1)
-                    f = f + (outer @ jac.reshape(-1, jac.shape[-1])).view(B, self.N, -1)
+                    f = torch.addmm(f.view(B, -1), outer, jac.reshape(-1, jac.shape[-1]))
+                    f = f.view(B, self.N, -1)  # the term added inside the matmul
                 feats.append(f)
             else:
                 h = torch.relu(torch.baddbmm(self.b1[i], x[None].expand(self.N, -1, -1),

@@ -137,7 +137,8 @@ def test_table_path_equals_dense_path_with_rollout_gradients(monkeypatch) -> Non
 
     def no_jacobian() -> dict:
         t = dict(real())
-        t["emb_jac"], t["gate_jac"] = t["emb_jac"] * 0, t["gate_jac"] * 0
+        for key in ("emb_jac", "gate_jac", "hidden_jac"):
+            t[key] = t[key] * 0
         return t
 
     monkeypatch.setattr(model, "_tables", no_jacobian)

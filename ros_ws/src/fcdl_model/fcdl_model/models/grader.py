@@ -166,7 +166,9 @@ class GRADERModel(DynamicsModel):
         detached, their Jacobians w.r.t. the one-hot input of every state variable i, row
         ``c * w + k`` (class c, component k; w = the widest state input, zero-padded):
         ``emb_jac [N, w*w, E]`` and ``gate_jac [N + 1, N, w*w, 3H]`` (parent i, node j;
-        entry N is zero, for action parents: actions never carry a gradient)."""
+        entry N is zero, for action parents: actions never carry a gradient). The first GRU
+        step's hidden gates ``h0 W_hh[j] + b_hh[j]`` (h0 = node j's own embedding) per own
+        class, ``hidden [N, w, 3H]``, and their Jacobian ``hidden_jac [N, w*w, 3H]``."""
         cache = getattr(self, "_cache", None)
         if cache is not None and "grader" in cache:
             return cache["grader"]
@@ -183,14 +185,24 @@ class GRADERModel(DynamicsModel):
                 j[:n, :n] = (p > 0)[:, None, :] * wt[None]
             gate_jac = gate.new_zeros(N + 1, N, w * w, gate.shape[-1])
             gate_jac[:N] = torch.einsum("ire,jeg->ijrg", jac, self.w_ih)
-        tables = {"emb": emb, "gate": gate, "emb_jac": jac, "gate_jac": gate_jac}
+            hidden_jac = torch.bmm(jac, self.w_hh)
+        # the first step's hidden gates: node j's own classes (rows of emb), padded with its last
+        width = torch.tensor(self.widths[:N], device=emb.device)
+        k = torch.arange(int(width.max()), device=emb.device)
+        own = (width.cumsum(0) - width)[:, None] + torch.minimum(k[None], width[:, None] - 1)
+        hidden = torch.baddbmm(
+            self.b_hh, emb.index_select(0, own.view(-1)).view(N, k.numel(), -1), self.w_hh
+        )
+        tables = {"emb": emb, "gate": gate, "emb_jac": jac, "gate_jac": gate_jac,
+                  "hidden": hidden, "hidden_jac": hidden_jac}  # fmt: skip
         if cache is not None:
             cache["grader"] = tables
         return tables
 
-    def _embed(self, inputs: Tensor) -> tuple[Tensor, Callable[[Tensor], Tensor]]:
-        """Input embeddings ``[Nin, B, E]`` and ``gate(parents [N]) -> [N, B, 3H]``, the
-        GRU input-gate pre-activations of every node j for its parent ``parents[j]``."""
+    def _embed(self, inputs: Tensor) -> tuple[Tensor, Callable[[Tensor], Tensor], Tensor]:
+        """Input embeddings ``[Nin, B, E]``, ``gate(parents [N]) -> [N, B, 3H]`` (the GRU
+        input-gate pre-activations of every node j for its parent ``parents[j]``) and the
+        first step's hidden-gate pre-activations ``[N, B, 3H]`` (of the own embeddings)."""
         parts, s = [], 0
         for width in self.widths:
             parts.append(inputs[:, s : s + width])
@@ -204,15 +216,18 @@ class GRADERModel(DynamicsModel):
         def gate(parents: Tensor) -> Tensor:
             return torch.baddbmm(self.b_ih, emb.index_select(0, parents), self.w_ih)
 
-        return emb, gate
+        return emb, gate, torch.baddbmm(self.b_hh, emb[: self.N], self.w_hh)
 
-    def _embed_tables(self, parts: list[Tensor]) -> tuple[Tensor, Callable[[Tensor], Tensor]]:
+    def _embed_tables(
+        self, parts: list[Tensor]
+    ) -> tuple[Tensor, Callable[[Tensor], Tensor], Tensor]:
         """:meth:`_embed` for exactly one-hot inputs: lookups, plus the zero-valued
         input-gradient terms of state inputs that need a gradient."""
         N, B = self.N, parts[0].shape[0]
         tab = self._tables()
         n = torch.tensor(self.widths, device=parts[0].device)
-        rows = torch.stack([x.detach().argmax(-1) for x in parts]) + (n.cumsum(0) - n)[:, None]
+        cls = torch.stack([x.detach().argmax(-1) for x in parts])  # [Nin, B]
+        rows = cls + (n.cumsum(0) - n)[:, None]
         emb = tab["emb"].index_select(0, rows.reshape(-1)).view(len(parts), B, -1)
         node = torch.arange(N, device=rows.device)
         gate_rows = tab["gate"].reshape(-1, tab["gate"].shape[-1])  # row j * R + class row
@@ -235,17 +250,25 @@ class GRADERModel(DynamicsModel):
             src = torch.where(parents < N, parents, N)
             return g + torch.bmm(outer.index_select(0, src), tab["gate_jac"][src, node])
 
-        return emb, gate
+        hid = tab["hidden"]  # [N, w, 3H]
+        first = (
+            hid.reshape(-1, hid.shape[-1])
+            .index_select(0, (cls[:N] + node[:, None] * hid.shape[1]).view(-1))
+            .view(N, B, -1)
+        )
+        if outer is not None:
+            first = first + torch.bmm(outer[:N], tab["hidden_jac"])
+        return emb, gate, first
 
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
         N = self.N
-        emb, gate = self._embed(inputs)  # [Nin, B, E]
+        emb, gate, first_gh = self._embed(inputs)  # [Nin, B, E]
         idx, valid, steps = self._parents()
         h = emb[:N]  # own embedding as the initial hidden state, [N, B, H]
         Hd = h.shape[-1]
         for t in range(steps):
             gi = gate(idx[:, t])
-            gh = torch.baddbmm(self.b_hh, h, self.w_hh)
+            gh = first_gh if t == 0 else torch.baddbmm(self.b_hh, h, self.w_hh)
             # split, not sliced: a slice's backward zero-fills the whole [N, B, 3H] gradient
             gi_rz, gi_n = gi.split((2 * Hd, Hd), dim=-1)
             gh_rz, gh_n = gh.split((2 * Hd, Hd), dim=-1)

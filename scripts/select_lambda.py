@@ -37,7 +37,8 @@ for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
     if path not in sys.path:
         sys.path.insert(0, path)
 
-from fcdl_model.selection import one_se_choice  # noqa: E402
+from fcdl_model.config import env_model_defaults  # noqa: E402
+from fcdl_model.selection import OneSEChoice, one_se_choice  # noqa: E402
 from fcdl_planner import report  # noqa: E402
 from fcdl_planner.records import code_commit, machine_info, package_versions  # noqa: E402
 from fcdl_planner.sweep import parse_seeds  # noqa: E402
@@ -135,6 +136,40 @@ def _cell(values: list[float], fmt: str) -> str:
     return f"{s.mean:{fmt}} ± {s.std:{fmt}} [{s.lo:{fmt}}, {s.hi:{fmt}}]"
 
 
+def model_choice(recs: list[dict[str, Any]], model: str) -> tuple[OneSEChoice | None, set[int]]:
+    """The paired one-SE choice of ``model``'s records (None until every λ has the same two
+    or more seeds) and those seeds."""
+    mine = [r for r in recs if r["model"] == model]
+    lams = sorted({r["reg_coef"] for r in mine})
+    by = {lam: {r["seed"]: r["criterion"]["id_nll"] for r in mine if r["reg_coef"] == lam}
+          for lam in lams}  # fmt: skip
+    seed_sets = {frozenset(per_seed) for per_seed in by.values()}
+    if len(seed_sets) != 1 or len(next(iter(seed_sets))) < 2:
+        return None, set()
+    return one_se_choice(by), set(next(iter(seed_sets)))
+
+
+def check_default(recs: list[dict[str, Any]], models: list[str], seeds: list[int]) -> int:
+    """0 when, for every model, the records of all ``seeds`` give a choice and it is the
+    Magnetic default of ``ENV_MODEL_DEFAULTS`` (what a Magnetic run of the study would use);
+    else 3, with the reason on stderr."""
+    for model in models:
+        choice, have = model_choice(recs, model)
+        default = float(env_model_defaults("magnetic", model)["reg_coef"])
+        if choice is None or not set(seeds) <= have:
+            print(f"[lambda] {model}: no λ chosen yet (the choice needs records of seeds "
+                  f"{seeds} for every λ); Magnetic runs would use the default {default:g}, "
+                  "chosen on ground truth", file=sys.stderr)  # fmt: skip
+            return 3
+        if choice.chosen != default:
+            print(f"[lambda] {model}: the records choose λ = {choice.chosen:g} but "
+                  f"ENV_MODEL_DEFAULTS['magnetic'] has {default:g}: set it first",
+                  file=sys.stderr)  # fmt: skip
+            return 3
+        print(f"[lambda] {model}: λ = {default:g}, the records' choice (seeds {sorted(have)})")
+    return 0
+
+
 def markdown(recs: list[dict[str, Any]]) -> str:
     """The λ-selection tables (one per model) and each model's choice."""
     if not recs:
@@ -165,11 +200,8 @@ def markdown(recs: list[dict[str, Any]]) -> str:
                 f"| {_cell([r['diagnostic_shd']['test_task'] for r in rs], '.2f')} |"
             )
         lines.append("")
-        seed_sets = {frozenset(r["seed"] for r in rs) for rs in by.values()}
-        if len(seed_sets) == 1 and len(next(iter(seed_sets))) >= 2:
-            choice = one_se_choice(
-                {lam: {r["seed"]: r["criterion"]["id_nll"] for r in by[lam]} for lam in lams}
-            )
+        choice, _ = model_choice(recs, model)
+        if choice is not None:
             excess = ", ".join(
                 f"λ {lam:g}: {m:+.4f} ± {se:.4f}" for lam, (m, se) in choice.excess.items()
             )
@@ -206,7 +238,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nice", type=int, default=10)
     p.add_argument("--tables-only", action="store_true", help="only rebuild the tables")
     p.add_argument("--out", type=Path, default=None, help="document with the section markers")
+    p.add_argument(
+        "--check-default",
+        action="store_true",
+        help="exit 0 only if the records of --seeds choose, for every model, the Magnetic "
+        "default reg_coef (scripts/study.sh runs no Magnetic FCDL/NCD before)",
+    )
     args = p.parse_args(argv)
+    if args.check_default:
+        seeds = parse_seeds(args.seeds)
+        return check_default(load(args.records), args.models.split(","), seeds)
     if not args.tables_only:
         run_all(args)
     section = markdown(load(args.records))

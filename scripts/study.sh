@@ -32,6 +32,13 @@ if [ -n "${STUDY_AUTOGROUP_NICE:-}" ] && [ -w /proc/$$/autogroup ]; then
   echo "$STUDY_AUTOGROUP_NICE" > /proc/$$/autogroup
 fi
 run_one() {  # STEPS RULE METHOD SEED
+  # Magnetic FCDL/NCD only with the sparsity weight chosen without ground truth: the λ
+  # sweep's records (scripts/select_lambda.py) must choose the default; else skipped (76)
+  case "$2:${3%%_*}" in
+    magnetic:fcdl | magnetic:ncd)
+      "$PY" scripts/select_lambda.py --check-default --models "${3%%_*}" \
+        --records "$DEST/results/magnetic/lambda" || return 76 ;;
+  esac
   "$PY" scripts/reproduce.py --jobs 1 --nice "$NICE" --steps "$1" --rules "$2" \
     --methods "$3" --seeds "$4" --root "$DEST/runs/study" --records "$DEST/results"
 }
@@ -87,7 +94,9 @@ worker() {
       flock -n 9 || exit 75
       run_one "$steps" "$rule" "$method" "$seed"
     ) 9> "$LOCKS/$rule.$method.s$seed.$steps.lock" || rc=$?
-    if [ "$rc" -ne 0 ] && [ "$rc" -ne 75 ]; then
+    if [ "$rc" -eq 76 ]; then
+      echo "[study] $rule $method seed $seed skipped: its λ is not chosen yet" >&2
+    elif [ "$rc" -ne 0 ] && [ "$rc" -ne 75 ]; then
       echo "[study] $rule $method seed $seed ($steps steps) exited $rc" >&2
     fi
   done <<< "$CELLS"

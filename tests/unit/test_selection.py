@@ -44,11 +44,40 @@ def test_rejects_unpaired_or_single_seed_candidates() -> None:
         one_se_choice({0.1: {1: 1.0, 2: float("nan")}})
 
 
-def test_docs_lambda_table_equals_the_records() -> None:
+def _select_lambda():  # noqa: ANN202
     path = ROOT / "scripts" / "select_lambda.py"
     spec = importlib.util.spec_from_file_location("select_lambda", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_check_default_passes_only_for_a_complete_sweep_choosing_the_default(capsys) -> None:  # noqa: ANN001
+    """``--check-default`` (the study's gate before Magnetic FCDL/NCD runs): 3 until every λ
+    has the planned seeds, 3 while the choice differs from ENV_MODEL_DEFAULTS, else 0."""
+    from fcdl_model.config import env_model_defaults
+
+    mod = _select_lambda()
+    default = float(env_model_defaults("magnetic", "fcdl")["reg_coef"])
+    other = default * 10
+
+    def rec(lam: float, seed: int, nll: float) -> dict:
+        return {"model": "fcdl", "reg_coef": lam, "seed": seed, "criterion": {"id_nll": nll}}
+
+    # the default clearly best on every seed: chosen; the other clearly worse
+    recs = [rec(default, s, -1.0 - s) for s in (1, 2, 3)]
+    recs += [rec(other, s, -0.5 - s) for s in (1, 2)]
+    assert mod.check_default(recs, ["fcdl"], [1, 2, 3]) == 3  # λ other lacks seed 3
+    assert "no λ chosen yet" in capsys.readouterr().err
+    recs.append(rec(other, 3, -3.5))
+    assert mod.check_default(recs, ["fcdl"], [1, 2, 3]) == 0
+    flipped = [{**r, "criterion": {"id_nll": -r["criterion"]["id_nll"]}} for r in recs]
+    assert mod.check_default(flipped, ["fcdl"], [1, 2, 3]) == 3  # now λ other is chosen
+    assert "set it first" in capsys.readouterr().err
+
+
+def test_docs_lambda_table_equals_the_records() -> None:
+    mod = _select_lambda()
     built = mod.markdown(mod.load(ROOT / "results" / "magnetic" / "lambda"))
     doc = (ROOT / "docs" / "results.md").read_text()
     assert report.current_section(doc, mod.SECTION) == built, (

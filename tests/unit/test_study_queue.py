@@ -17,6 +17,10 @@ def _fake_python(tmp: Path) -> Path:
     fake = tmp / "fake_python"
     fake.write_text(textwrap.dedent("""\
         #!/usr/bin/env bash
+        if [ "$1" = scripts/select_lambda.py ]; then  # --check-default --models M --records D
+          echo "check $4" >> "$FAKE_LOG"
+          exit "${FAKE_LAMBDA_RC:-3}"
+        fi
         # scripts/reproduce.py --jobs 1 --nice N --steps S --rules R --methods M --seeds K ...
         done="$FAKE_LOG.$9.${11}.${13}.done"
         [ -e "$done" ] && exit 0  # like reproduce.py: a finished run is skipped
@@ -56,3 +60,23 @@ def test_every_run_once_two_side_by_side(tmp_path: Path) -> None:
     ends = sorted(float(t) for kind, t, *_ in lines if kind == "end")
     assert sorted(t for t, _ in starts)[1] < ends[0]  # two side by side
     assert (dest / "runs/study/.locks").is_dir()
+
+
+def test_magnetic_fcdl_and_ncd_wait_for_the_lambda_choice(tmp_path: Path) -> None:
+    """Magnetic FCDL/NCD runs start only when the λ sweep's records choose the default
+    (``select_lambda.py --check-default``); until then they are skipped with a message and
+    the other runs go on."""
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    for rc, started in (("3", {"mlp"}), ("0", {"mlp", "fcdl", "ncd_free"})):
+        log = tmp_path / f"runs{rc}.log"
+        env = {**os.environ, "STUDY_PYTHON": str(_fake_python(tmp_path)), "STUDY_JOBS": "1",
+               "STUDY_QUEUE": "\n50 magnetic fcdl,mlp,ncd_free 1\n", "FAKE_LOG": str(log),
+               "FAKE_LAMBDA_RC": rc}  # fmt: skip
+        res = subprocess.run(["bash", str(ROOT / "scripts/study.sh"), str(dest)], env=env,
+                             check=True, timeout=60, capture_output=True, text=True)  # fmt: skip
+        lines = [ln.split() for ln in log.read_text().splitlines()]
+        assert {x[3] for x in lines if x[0] == "start"} == started
+        assert sorted(x[1] for x in lines if x[0] == "check") == ["fcdl", "ncd"]
+        skipped = "skipped: its λ is not chosen yet" in res.stderr
+        assert skipped == (rc == "3")

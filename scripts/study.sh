@@ -15,8 +15,11 @@
 #
 # Arguments: the checkout whose results/ receives the records (default: this one) and, as
 # STUDY_JOBS / STUDY_NICE / STUDY_AUTOGROUP_NICE / STUDY_QUEUE in the environment, the layout
-# and the queue.
+# and the queue. `bash scripts/study.sh --status [checkout]` prints every queued run's state
+# (done, running, started: its last logged loop step, or queued) and starts nothing.
 set -euo pipefail
+STATUS=0
+if [ "${1:-}" = --status ]; then STATUS=1; shift; fi  # print each queued run's state, run none
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEST="$(cd "${1:-$ROOT}" && pwd)"
 PY="${STUDY_PYTHON:-$DEST/.venv/bin/python}"
@@ -84,6 +87,27 @@ expand_queue() {  # one "budget rule method seed" line per run
 LOCKS="$DEST/runs/study/.locks"
 mkdir -p "$LOCKS"
 CELLS="$(expand_queue)"
+status() {  # one line per queued run, then the counts
+  local steps rule method seed dir state step n_done=0 n_run=0 n_part=0 n_queue=0
+  while read -r steps rule method seed; do
+    dir="$DEST/runs/study/$rule/$method/s${seed}_steps$steps"
+    step=""
+    [ -f "$dir/train.csv" ] && step="$(tail -n 1 "$dir/train.csv" | cut -d, -f1)"
+    [ "$step" = step ] && step=""
+    if [ -f "$dir/done.json" ]; then
+      state=done; n_done=$((n_done + 1))
+    elif ! flock -n 8 8> "$LOCKS/$rule.$method.s$seed.$steps.lock"; then
+      state="running${step:+ (loop step $step)}"; n_run=$((n_run + 1))
+    elif [ -n "$step" ]; then
+      state="started (loop step $step)"; n_part=$((n_part + 1))
+    else
+      state=queued; n_queue=$((n_queue + 1))
+    fi
+    printf '%-10s %-16s seed %-2s %6s steps  %s\n' "$rule" "$method" "$seed" "$steps" "$state"
+  done <<< "$CELLS"
+  echo "$n_done done, $n_run running, $n_part started, $n_queue queued"
+}
+if [ "$STATUS" = 1 ]; then status; exit 0; fi
 worker() {
   local steps rule method seed rc
   while read -r steps rule method seed; do

@@ -5,6 +5,7 @@ does: a worker reaching a run another one just finished finds it done)."""
 
 from __future__ import annotations
 
+import fcntl
 import os
 import subprocess
 import textwrap
@@ -80,3 +81,40 @@ def test_magnetic_fcdl_and_ncd_wait_for_the_lambda_choice(tmp_path: Path) -> Non
         assert sorted(x[1] for x in lines if x[0] == "check") == ["fcdl", "ncd"]
         skipped = "skipped: its λ is not chosen yet" in res.stderr
         assert skipped == (rc == "3")
+
+
+def test_status_names_each_runs_state_and_starts_nothing(tmp_path: Path) -> None:
+    """``study.sh --status``: done (done.json), running (its lock held), started (a loop step
+    logged, no lock), queued; the counts; and no run started."""
+    dest = tmp_path / "dest"
+    runs = dest / "runs/study/full_fork"
+    (runs / "fcdl/s1_steps100").mkdir(parents=True)
+    (runs / "fcdl/s1_steps100/done.json").write_text("{}")
+    for method, step in (("ncd", 75), ("fcdl", 50)):
+        seed = 1 if method == "ncd" else 2
+        d = runs / f"{method}/s{seed}_steps100"
+        d.mkdir(parents=True)
+        (d / "train.csv").write_text(f"step,episode\n25,1\n{step},2\n")
+    locks = dest / "runs/study/.locks"
+    locks.mkdir(parents=True)
+    log = tmp_path / "runs.log"
+    env = {**os.environ, "STUDY_PYTHON": str(_fake_python(tmp_path)), "FAKE_LOG": str(log),
+           "STUDY_QUEUE": "\n100 full_fork fcdl,ncd 1-3\n"}  # fmt: skip
+    with open(locks / "full_fork.ncd.s1.100.lock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another worker runs ncd seed 1
+        out = subprocess.run(["bash", str(ROOT / "scripts/study.sh"), "--status", str(dest)],
+                             env=env, check=True, capture_output=True, text=True,
+                             timeout=60).stdout.splitlines()  # fmt: skip
+    # "rule  method  seed K  STEPS steps  state"
+    state = {(x[0], x[3], x[1]): ln.split(" steps ", 1)[1].strip()
+             for ln in out[:-1] if (x := ln.split())}  # fmt: skip
+    assert state == {
+        ("full_fork", "1", "fcdl"): "done",
+        ("full_fork", "1", "ncd"): "running (loop step 75)",
+        ("full_fork", "2", "fcdl"): "started (loop step 50)",
+        ("full_fork", "2", "ncd"): "queued",
+        ("full_fork", "3", "fcdl"): "queued",
+        ("full_fork", "3", "ncd"): "queued",
+    }
+    assert out[-1] == "1 done, 1 running, 1 started, 3 queued"
+    assert not log.exists()  # nothing ran

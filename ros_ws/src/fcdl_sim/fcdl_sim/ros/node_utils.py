@@ -6,7 +6,7 @@ import contextlib
 import signal
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import rclpy
@@ -107,6 +107,23 @@ def _ignore_signals() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError, OSError):  # not the main thread
             signal.signal(sig, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def tool_session(node: Node) -> Iterator[None]:
+    """The body of a command-line tool's node (``echo``, ``play``): Ctrl-C and an external
+    shutdown end it quietly, an RCL error once the context is gone is ignored, and the node
+    and the context are shut down however it ends."""
+    try:
+        yield
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:

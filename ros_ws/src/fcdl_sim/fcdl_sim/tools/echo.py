@@ -13,10 +13,10 @@ import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from fcdl_sim.ros.node_utils import RCLError
+from fcdl_sim.ros.node_utils import tool_session
 from fcdl_sim.ros.topics import TOPICS
 from fcdl_sim.ros.yamlish import to_yaml
 
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     executor.add_node(node)
     received = 0
     code = 0
-    try:
+    with tool_session(node):
         type_name, qos = _discover(node, topic, args.discovery)
         known = TOPICS.get(topic)
         if args.type:
@@ -117,14 +117,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"echo: no message on {topic} within {args.timeout} s", file=sys.stderr)
                 code = 1
                 break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
     return code
 
 

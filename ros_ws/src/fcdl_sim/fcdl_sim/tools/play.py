@@ -15,11 +15,11 @@ import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 
 from fcdl_sim.ros import qos as fq
 from fcdl_sim.ros.mcap_io import iter_raw
-from fcdl_sim.ros.node_utils import RCLError
+from fcdl_sim.ros.node_utils import tool_session
 from fcdl_sim.ros.topics import TOPICS
 
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     pubs = {}
-    try:
+    with tool_session(node):
         for m in messages:
             if m.topic in pubs:
                 continue
@@ -83,14 +83,6 @@ def main(argv: list[str] | None = None) -> int:
         end = time.monotonic() + args.hold
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():
-            raise
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
     return 0
 
 

@@ -110,10 +110,9 @@ def _ignore_signals() -> None:
 
 
 @contextlib.contextmanager
-def tool_session(node: Node) -> Iterator[None]:
-    """The body of a command-line tool's node (``echo``, ``play``): Ctrl-C and an external
-    shutdown end it quietly, an RCL error once the context is gone is ignored, and the node
-    and the context are shut down however it ends."""
+def ending_quietly() -> Iterator[None]:
+    """A spinning block that Ctrl-C or an external shutdown ends quietly; an RCL error once
+    the context is gone (a callback racing the shutdown) is ignored."""
     try:
         yield
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -121,6 +120,15 @@ def tool_session(node: Node) -> Iterator[None]:
     except RCLError:
         if rclpy.ok():
             raise
+
+
+@contextlib.contextmanager
+def tool_session(node: Node) -> Iterator[None]:
+    """The body of a command-line tool's node (``echo``, ``play``): :func:`ending_quietly`,
+    and the node and the context shut down however it ends."""
+    try:
+        with ending_quietly():
+            yield
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -139,25 +147,21 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     node: Node | None = None
     code = 0
     try:
-        node = make_node()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        tick = getattr(node, "tick", None)
-        while rclpy.ok() and not getattr(node, "finished", False):
-            executor.spin_once(timeout_sec=0.05 if callable(tick) else 0.1)
-            fatal = getattr(node, "fatal", None)
-            if fatal is not None:
-                raise fatal
-            if callable(tick):
-                tick()  # outside any callback: may wait on service futures with spin_once
+        with ending_quietly():
+            node = make_node()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            tick = getattr(node, "tick", None)
+            while rclpy.ok() and not getattr(node, "finished", False):
+                executor.spin_once(timeout_sec=0.05 if callable(tick) else 0.1)
+                fatal = getattr(node, "fatal", None)
+                if fatal is not None:
+                    raise fatal
+                if callable(tick):
+                    tick()  # outside any callback: may wait on service futures with spin_once
     except ParameterError as exc:
         print(f"[fatal] {exc}", file=sys.stderr, flush=True)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():
-            raise
     finally:
         _ignore_signals()
         if node is not None:

@@ -103,20 +103,20 @@ def test_global_graph_table_reads_the_recorded_graphs() -> None:
     for seed, shds in ((1, (20, 12, 8, 6)), (2, (18, 10, 6, 4))):
         r = {**_record(seed, [1.0] * 4, [0.1] * 4), "method": "grader", "total_steps": 9000,
              "finished_step": 9000}  # fmt: skip
-        for e, shd, step in zip(r["evals"], shds, (1000, 4000, 8000, 9000)):
+        for e, shd, step in zip(r["evals"], shds, (2000, 4000, 8000, 9000)):
             e["step"] = step
             graph = {"shd": shd, "missing": 1, "extra": shd - 1}
             e["model"] = {**e["model"], "global_graph": graph}
         recs.append(r)
     plain = {**_record(3, [1.0] * 4, [0.1] * 4), "total_steps": 9000, "finished_step": 9000}
-    for e, step in zip(plain["evals"], (1000, 4000, 8000, 9000)):
+    for e, step in zip(plain["evals"], (2000, 4000, 8000, 9000)):
         e["step"] = step
     groups = report.group([*recs, plain], 9000)
     rows = report.global_graph_table(groups, "full_fork")
-    assert len(rows) == 3 and rows[0].startswith("| method | seeds | SHD at 1,000 |")
+    assert len(rows) == 3 and rows[0].startswith("| method | seeds | SHD at 2,000 |")
     cells = [c.strip() for c in rows[2].split("|")[1:-1]]
     assert cells[:2] == ["grader", "1,2"]
-    assert cells[2].startswith("19.00 ± 1.41")  # step 1,000: SHD 20 and 18
+    assert cells[2].startswith("19.00 ± 1.41")  # step 2,000: SHD 20 and 18
     assert cells[4].startswith("7.00 ± 1.41")  # step 8,000
     assert cells[5].startswith("5.00 ± 1.41") and cells[7].startswith("4.00 ± 1.41")
     assert cells[6].startswith("1.00 ± 0.00")

@@ -320,7 +320,9 @@ def difference_table(groups, rule: str, how: str) -> list[str]:
     return lines
 
 
-GRAPH_STEPS = (1000, 4000, 8000)  # loop steps of the global-graph table's SHD columns
+# loop steps of the global-graph table's SHD columns (2,000: the first model evaluation, the
+# one at 1,000 comes before any update)
+GRAPH_STEPS = (2000, 4000, 8000)
 
 
 def _global_graph(ev: Mapping[str, Any]) -> Mapping[str, Any] | None:

@@ -234,7 +234,7 @@ class GRADERModel(DynamicsModel):
         R = tab["gate"].shape[1]
         outer = None
         if torch.is_grad_enabled() and any(x.requires_grad for x in parts[:N]):
-            w = int(tab["emb_jac"].shape[1] ** 0.5)
+            w = max(self.widths[:N])  # the Jacobian tables' padded width
             outer = parts[0].new_zeros(N + 1, B, w, w)  # entry N: no gradient (actions)
             for i, x in enumerate(parts[:N]):
                 hot = x.detach()  # outer[i, b, c, k] = hot[b, c] * (x - hot)[b, k] = 0

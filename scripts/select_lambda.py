@@ -67,9 +67,21 @@ def offline_argv(args: argparse.Namespace, model: str, lam: str, seed: int, out:
         "--set", f"train.eval_every={args.updates}",
         "--set", f"train.checkpoint_every={args.checkpoint_every}",
     ]  # fmt: skip
-    if (out / "train_state.pt").exists():
-        argv.append("--resume")
     return argv
+
+
+def resume_argv(argv: list) -> list:
+    """The arguments that continue an interrupted run: its identity without the ``--set``
+    overrides (``train_offline --resume`` takes those from the run's own config.json)."""
+    out, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--set":
+            skip = True
+        else:
+            out.append(arg)
+    return [*out, "--resume"]
 
 
 def build_record(metrics: dict[str, Any], model: str, lam: str, seed: int, argv: list) -> dict:
@@ -114,8 +126,10 @@ def run_all(args: argparse.Namespace) -> None:
                     continue
                 out = args.root / model / f"reg{lam}" / f"s{seed}"
                 argv = offline_argv(args, model, lam, seed, out)
-                print(f"[lambda] {model} λ={lam} seed {seed} -> {out}", flush=True)
-                metrics = train_offline.main(argv)
+                resume = (out / "train_state.pt").exists()
+                print(f"[lambda] {model} λ={lam} seed {seed} -> {out}"
+                      + (" (resumed)" if resume else ""), flush=True)  # fmt: skip
+                metrics = train_offline.main(resume_argv(argv) if resume else argv)
                 rec = build_record(metrics, model, lam, seed, argv)
                 rec_path.parent.mkdir(parents=True, exist_ok=True)
                 rec_path.write_text(json.dumps(rec, indent=1) + "\n")

@@ -4,6 +4,7 @@ Magnetic λ table in docs/results.md kept equal to what the committed records gi
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -84,3 +85,32 @@ def test_docs_lambda_table_equals_the_records() -> None:
         "docs/results.md is stale: run `python scripts/select_lambda.py --tables-only "
         "--out docs/results.md`"
     )
+
+
+def test_an_interrupted_run_resumes_with_its_own_config(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    """A λ run cut off by a session's end continues: the resumed call carries the run's
+    identity and ``--resume`` but none of the ``--set`` overrides (train_offline refuses
+    those and takes them from the run's config.json)."""
+    import argparse
+
+    from fcdl_model import train_offline
+    from fcdl_model.config import ConfigError
+
+    mod = _select_lambda()
+    calls: list = []
+    monkeypatch.setattr(train_offline, "run", lambda a, cfg: calls.append((a, cfg)) or {})
+    args = argparse.Namespace(transitions=500, updates=4, id_batch=16, checkpoint_every=2)
+    out = tmp_path / "run"
+    argv = mod.offline_argv(args, "fcdl", "0.1", 2, out)
+    train_offline.main(argv)
+    ((a, cfg),) = calls
+    assert cfg["model"]["reg_coef"] == 0.1 and not a.resume
+    out.mkdir()
+    keys = ("model", "env", "backend", "rule", "transitions", "seed", "updates")
+    run = {k: getattr(a, k) for k in keys}
+    (out / "config.json").write_text(json.dumps({"run": run, "config": cfg}))
+    with pytest.raises(ConfigError, match="drop --config/--set"):
+        train_offline.main([*argv, "--resume"])
+    train_offline.main(mod.resume_argv(argv))
+    resumed, saved = calls[-1]
+    assert resumed.resume and saved == cfg and str(resumed.out) == str(out)

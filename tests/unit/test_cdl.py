@@ -156,3 +156,26 @@ def test_masked_max_equals_the_dense_masked_amax(per_sample: bool) -> None:
     for g, r in zip(grads, ref_grads):
         assert torch.equal(g, r)
     assert all(g.abs().sum() > 0 for g in grads[:3])  # several inputs win somewhere
+
+
+def test_masked_mode_features_take_only_the_heads_own_pair_from_the_roll_out() -> None:
+    """Input i's masked-mode features: head i's pair from this roll-out, every other head's
+    (and, for an action input, every head's) from the full roll-out; gradients likewise."""
+    from fcdl_model.models.cdl import _own_head
+
+    gen = torch.Generator().manual_seed(0)
+    B, N, F = 5, 4, 3
+    for i in (0, 2, N - 1, N):  # N: an action input
+        feat = torch.randn(B, N, F, generator=gen, dtype=torch.double, requires_grad=True)
+        base = torch.randn(B, N, F, generator=gen, dtype=torch.double, requires_grad=True)
+        own = (torch.arange(N) == i)[None, :, None]
+        ours = _own_head(feat, base, i)
+        assert torch.equal(ours, torch.where(own, feat, base))
+        upstream = torch.randn(B, N, F, generator=gen, dtype=torch.double)
+        g_feat, g_base = torch.autograd.grad((ours * upstream).sum(), (feat, base),
+                                             allow_unused=True)  # fmt: skip
+        assert torch.equal(g_base, torch.where(own, 0.0, upstream))
+        if i < N:
+            assert torch.equal(g_feat, torch.where(own, upstream, 0.0))
+        else:
+            assert g_feat is None

@@ -36,6 +36,16 @@ from ..config import CDLConfig
 from .cdl_net import CDLNetwork
 
 
+def _own_head(feat: Tensor, base: Tensor, i: int) -> Tensor:
+    """Input i's features ``[B, N, F]`` for the masked mode: head i's own pair from this
+    roll-out (``feat``), every other head's from the full one (``base``); an action input
+    (``i >= N``) is no head's own variable. Concatenated (its backward takes slices), the
+    same values as a ``where`` on a one-hot head mask."""
+    if i >= base.shape[1]:
+        return base
+    return torch.cat([base[:, :i], feat[:, i : i + 1], base[:, i + 1 :]], 1)
+
+
 class CDLModel(DynamicsModel):
     """CDL's networks with a global graph from CMI estimates."""
 
@@ -57,9 +67,6 @@ class CDLModel(DynamicsModel):
         self_edges = torch.zeros(self.N, self.Nin, dtype=torch.bool)
         self_edges[:, : self.N] = torch.eye(self.N, dtype=torch.bool)
         self.register_buffer("_self_edges", self_edges, persistent=False)
-        diag = torch.zeros(self.Nin, self.N, 1, dtype=torch.bool)
-        diag[torch.arange(self.N), torch.arange(self.N)] = True
-        self.register_buffer("_diag", diag, persistent=False)  # pair (j, j) in [Nin, N, 1]
         # set while a loss / CMI pass runs: (mask, features to take off-diagonal pairs from)
         self._mode: tuple[Tensor, list[Tensor] | None] | None = None
         self._feats: list[Tensor] | None = None  # the last step's (for the masked mode)
@@ -81,7 +88,7 @@ class CDLModel(DynamicsModel):
         else:
             mask, base = self._mode
         if base is not None:  # masked mode: own variable from this roll-out, rest from full
-            feats = [torch.where(self._diag[i], f, b) for i, (f, b) in enumerate(zip(feats, base))]
+            feats = [_own_head(f, b, i) for i, (f, b) in enumerate(zip(feats, base))]
         self._feats = feats
         return StepOutput(self._params(self.net.heads(feats, mask)))
 

@@ -73,12 +73,18 @@ class CDLNetwork(nn.Module):
             w, b = _layer((self.N, v.width), fd[0], gen)
             self.w1.append(w)
             self.b1.append(b)
-        # later feature layers: one per (head j, input i) pair: [N, Nin, F_{k-1}, F_k]
-        self.fw, self.fb = nn.ParameterList(), nn.ParameterList()
+        # later feature layers: one per (head j, input i) pair, drawn as one
+        # [N, Nin, F_{k-1}, F_k] tensor and kept per input i ([N, F_{k-1}, F_k]): a slice
+        # of one parameter would cost its backward a zero-filled full-size gradient per input
+        self.fw, self.fb = nn.ModuleList(), nn.ModuleList()
         for a, b_ in zip(fd[:-1], fd[1:]):
             w, b = _layer((self.N, self.Nin, a), b_, gen)
-            self.fw.append(w)
-            self.fb.append(b)
+            self.fw.append(
+                nn.ParameterList(nn.Parameter(w.data[:, i].clone()) for i in range(self.Nin))
+            )
+            self.fb.append(
+                nn.ParameterList(nn.Parameter(b.data[:, i].clone()) for i in range(self.Nin))
+            )
         # generative layers per head: [N, G_{k-1}, G_k]
         self.gw, self.gb = nn.ParameterList(), nn.ParameterList()
         prev = fd[-1]
@@ -105,7 +111,7 @@ class CDLNetwork(nn.Module):
     def _deep(self, h: Tensor, i: int) -> Tensor:
         """Feature layers 2.. of input i for every head: ``h [N, R, F0] -> [N, R, F]``."""
         for k, (w, b) in enumerate(zip(self.fw, self.fb)):
-            h = torch.baddbmm(b[:, i], h, w[:, i])
+            h = torch.baddbmm(b[i], h, w[i])
             if k < len(self.fw) - 1:
                 h = torch.relu(h)
         return h
@@ -129,8 +135,8 @@ class CDLNetwork(nn.Module):
                 t = t.reshape(N, n * n, -1)
                 h = torch.relu(pre)
                 for k, (w, b) in enumerate(zip(self.fw, self.fb)):
-                    pre_k = torch.baddbmm(b[:, i], h, w[:, i])
-                    t = torch.bmm(t, w[:, i])
+                    pre_k = torch.baddbmm(b[i], h, w[i])
+                    t = torch.bmm(t, w[i])
                     if k < len(self.fw) - 1:
                         on = pre_k > 0
                         h = pre_k * on
@@ -159,8 +165,8 @@ class CDLNetwork(nn.Module):
                     hot = x.detach()
                     d = x - hot  # exactly zero; carries the input gradient
                     outer = (hot[:, :, None] * d[:, None, :]).reshape(B, -1)
-                    f = torch.addmm(f.view(B, -1), outer, jac.reshape(-1, jac.shape[-1]))
-                    f = f.view(B, self.N, -1)  # the term added inside the matmul
+                    # the term added inside the matmul, in place on the fresh lookup
+                    f.view(B, -1).addmm_(outer, jac.reshape(-1, jac.shape[-1]))
                 feats.append(f)
             else:
                 h = torch.relu(torch.baddbmm(self.b1[i], x[None].expand(self.N, -1, -1),
@@ -178,7 +184,8 @@ class CDLNetwork(nn.Module):
         h = masked_max(allowed, feats).transpose(0, 1)  # [N, B, F]
         for w, b in zip(self.gw, self.gb):
             h = torch.relu(torch.baddbmm(b, h, w))
-        return [torch.addmm(self.ob[j], h[j], self.ow[j]) for j in range(self.N)]
+        # unbind, not h[j]: one stacking backward instead of a zero-filled [N, B, G] per head
+        return [torch.addmm(b, x, w) for x, w, b in zip(h.unbind(0), self.ow, self.ob)]
 
 
 class _MaskedMax(torch.autograd.Function):
@@ -187,35 +194,45 @@ class _MaskedMax(torch.autograd.Function):
     (exactly ``amax`` of the stacked ``-inf``-filled features), and in backward each input's
     gradient where it equals the max (``amax``'s gradient where nothing ties; with ties every
     tied input gets it). Cheaper than stacking into ``[B, Nin, N, F]`` or tracking the
-    arg-max in forward (one pass per unmasked input instead of four)."""
+    arg-max in forward (one pass per unmasked input instead of four).
+
+    Masks are applied as float factors and offsets (``f + 0`` or ``-inf``; the gradient times
+    ``1.0`` or ``0.0``): the same values as ``masked_fill`` / ``where`` on bool masks (up to
+    the sign of a zero gradient), which run several times slower on this CPU."""
 
     @staticmethod
     def forward(ctx, allowed: Tensor, *feats: Tensor) -> Tensor:  # noqa: ANN001
         best = None
+        keeps: list[Tensor | None] = []
         for i, f in enumerate(feats):
             keep = allowed[..., i, None]  # [B|1, N, 1]
-            cand = f if bool(keep.all()) else f.masked_fill(~keep, float("-inf"))
+            if bool(keep.all()):
+                keeps.append(None)
+                cand = f
+            else:
+                keeps.append(keep.to(f.dtype))
+                cand = f + torch.zeros_like(keeps[-1]).masked_fill_(~keep, float("-inf"))
             if best is None:
                 best = cand.clone() if cand is f else cand  # never an input as the output
             else:
                 torch.maximum(best, cand, out=best)
-        ctx.save_for_backward(allowed, best, *feats)
+        ctx.keeps = keeps
+        ctx.save_for_backward(best, *feats)
         return best
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:  # noqa: ANN001
-        allowed, best, *feats = ctx.saved_tensors
+        best, *feats = ctx.saved_tensors
         out: list[Tensor | None] = [None]
-        zero = grad.new_zeros(())
+        grad = grad.contiguous()  # one copy instead of a strided read per input
         for i, f in enumerate(feats):
             if not ctx.needs_input_grad[i + 1]:
                 out.append(None)
                 continue
-            hit = f == best
-            keep = allowed[..., i, None]
-            if not bool(keep.all()):
-                hit &= keep
-            out.append(torch.where(hit, grad, zero))
+            hit = torch.eq(f, best, out=torch.empty_like(f))  # 1.0 where f attains the max
+            if ctx.keeps[i] is not None:
+                hit.mul_(ctx.keeps[i])
+            out.append(hit.mul_(grad))
         return tuple(out)
 
 

@@ -75,8 +75,14 @@ def test_gradients_reach_every_parameter_and_the_graph_sets_the_parents() -> Non
     with torch.no_grad():
         model.edges.zero_()
         model.edges[:, :N] = torch.eye(N, dtype=torch.bool)
-    idx, valid, steps = model._parents()
+    idx, all_valid, valid, steps = model._parents()
     assert steps == 0 and not valid.any()  # only self edges: no GRU steps
+    with torch.no_grad():
+        model.edges[0, 1:3] = True  # node 0: two parents, node 1: one, the rest none
+        model.edges[1, 2] = True
+    idx, all_valid, valid, steps = model._parents()
+    assert steps == 2 and all_valid == valid.all(0).tolist() == [False, False]
+    assert valid[:2].tolist() == [[True, True], [True, False]]
 
 
 def test_graph_masks_predictions_and_needs_categorical_specs() -> None:

@@ -134,9 +134,10 @@ class GRADERModel(DynamicsModel):
         """The discovered graph, for every sample."""
         return self.edges[None].expand(B, -1, -1)
 
-    def _parents(self) -> tuple[Tensor, Tensor, int]:
-        """Parent index per (node, position) ``[N, L]`` (padded with 0), validity ``[N, L]``
-        and L = the most parents (self excluded) of any node."""
+    def _parents(self) -> tuple[Tensor, list[bool], Tensor, int]:
+        """Parent index per (node, position) ``[N, L]`` (padded with 0), whether position t
+        is valid for every node (``[L]`` bools), validity ``[N, L]`` and L = the most
+        parents (self excluded) of any node."""
         key = self.edges.clone()
         if self._plan is not None and torch.equal(self._plan[0], key):
             return self._plan[1]
@@ -151,7 +152,7 @@ class GRADERModel(DynamicsModel):
         for j, p in enumerate(lists):
             idx[j, : len(p)] = torch.tensor(p, dtype=torch.long, device=key.device)
             valid[j, : len(p)] = True
-        plan = (idx, valid, max(len(p) for p in lists))
+        plan = (idx, valid.all(0).tolist(), valid, max(len(p) for p in lists))
         self._plan = (key, plan)
         return plan
 
@@ -263,7 +264,7 @@ class GRADERModel(DynamicsModel):
     def _step(self, inputs: Tensor, train: bool) -> StepOutput:
         N = self.N
         emb, gate, first_gh = self._embed(inputs)  # [Nin, B, E]
-        idx, valid, steps = self._parents()
+        idx, all_valid, valid, steps = self._parents()
         h = emb[:N]  # own embedding as the initial hidden state, [N, B, H]
         Hd = h.shape[-1]
         for t in range(steps):
@@ -275,10 +276,11 @@ class GRADERModel(DynamicsModel):
             r, z = torch.sigmoid(gi_rz + gh_rz).split(Hd, dim=-1)
             cand = torch.tanh(gi_n + r * gh_n)
             new = (1 - z) * cand + z * h
-            h = torch.where(valid[:, t, None, None], new, h)  # finished sequences keep h
-        h = torch.relu(h)
-        heads = zip(self.out_w, self.out_b)
-        y = torch.cat([torch.addmm(b, h[j], w) for j, (w, b) in enumerate(heads)], dim=-1)
+            # finished sequences keep h
+            h = new if all_valid[t] else torch.where(valid[:, t, None, None], new, h)
+        # unbind, not h[j]: one stacking backward instead of a zero-filled [N, B, H] per head
+        heads = zip(torch.relu(h).unbind(0), self.out_w, self.out_b)
+        y = torch.cat([torch.addmm(b, x, w) for x, w, b in heads], dim=-1)
         c = self.config
         return StepOutput(split_outputs(self.spec, y, False, c.log_std_min, c.log_std_max))
 

@@ -166,19 +166,23 @@ class NPSModel(DynamicsModel):
         rows_rule = chosen.t().reshape(-1)  # [N*B], row = (j, b)
         flat = rin.reshape(N * B, -1)
         n = len(self.rule) // 2
-        h_all = flat.new_empty(N * B, self.rule[-2].shape[-1])  # every row is one rule's
-        for r in torch.unique(rows_rule).tolist():
-            rows = (rows_rule == r).nonzero().squeeze(1)
-            h = flat.index_select(0, rows)
-            for k in range(n):
-                h = torch.relu(torch.addmm(self.rule[2 * k + 1][r], h, self.rule[2 * k][r]))
-            h_all.index_copy_(0, rows, h)
-        h_all = h_all.view(N, B, -1)
+        # rows grouped by rule (each group in row order), one gather in and one scatter out,
+        # and per-rule parameter views by unbind: a gather or [r] per rule would cost its
+        # backward a zero-filled [N*B, in] or [R, in, D] gradient per rule used
+        order = torch.argsort(rows_rule, stable=True)
+        rules, counts = torch.unique_consecutive(rows_rule[order], return_counts=True)
+        layers = [(self.rule[2 * k].unbind(0), self.rule[2 * k + 1].unbind(0)) for k in range(n)]
+        hs = []
+        for r, h in zip(rules.tolist(), flat.index_select(0, order).split(counts.tolist())):
+            for w, b in layers:
+                h = torch.relu(torch.addmm(b[r], h, w[r]))
+            hs.append(h)
+        h_all = flat.new_empty(N * B, hs[0].shape[-1]).index_copy_(0, order, torch.cat(hs))
         ch = chosen.t()  # [N, B]
         outs = []
-        for j in range(N):
+        for j, hj in enumerate(h_all.view(N, B, -1).unbind(0)):
             w, b = self.out[2 * j][ch[j]], self.out[2 * j + 1][ch[j]]  # [B, h, o], [B, 1, o]
-            outs.append(torch.baddbmm(b, h_all[j][:, None, :], w).squeeze(1))
+            outs.append(torch.baddbmm(b, hj[:, None, :], w).squeeze(1))
         return outs
 
     def _rule_row_keys(self, inputs: Tensor, cond: Tensor) -> Tensor | None:

@@ -136,3 +136,31 @@ def test_docs_results_tables_equal_the_committed_records() -> None:
             f"docs/results.md is stale: run `python scripts/reproduce.py --tables-only "
             f"--steps {budget} --out docs/results.md`"
         )
+
+
+def test_reach_table_times_fcdl_and_its_variants_against_the_papers_values() -> None:
+    """First evaluation where the seed mean reaches the paper's FCDL cell, the first from
+    which it holds to the end, and each seed's first; non-FCDL methods get no row."""
+    a = _record(1, [14.0, 16.0, 15.0, 17.0], [0.60, 0.70, 0.65, 0.70])
+    b = _record(2, [15.0, 15.0, 16.0, 16.0], [0.50, 0.60, 0.70, 0.70])
+    for r in (a, b):
+        r["total_steps"] = r["finished_step"] = 4000
+    variant = {**_record(1, [1.0] * 4, [0.1] * 4), "method": "fcdl_kmeans", "total_steps": 4000,
+               "finished_step": 4000}  # fmt: skip
+    other = {**variant, "method": "ncd"}
+    groups = report.group([a, b, variant, other], 4000)
+    rows = report.reach_table(groups, "full_fork")
+    assert len(rows) == 2 + 4  # header, separator, two metrics per FCDL-family method
+    cells = [[c.strip() for c in row.split("|")[1:-1]] for row in rows[2:]]
+    # reward: means 14.5, 15.5, 15.5, 16.5 against 15.27; seed 1 first at 2,000, seed 2 at 3,000
+    assert cells[0] == ["fcdl", "1,2", "test n = 2 reward ≥ 15.27", "2,000", "2,000",
+                        "2,000 / 3,000"]  # fmt: skip
+    # OOD: means 0.55, 0.65, 0.675, 0.70 against 66.44 %: first (and held) at 3,000
+    assert cells[1][3:] == ["3,000", "3,000", "2,000 / 3,000"]
+    assert cells[2][0] == "fcdl_kmeans" and cells[2][3:] == ["not by 4,000"] * 2 + ["not by 4,000"]
+    assert not any(c[0] == "ncd" for c in cells)
+    dip = _record(3, [16.0, 14.0, 16.0, 16.0], [0.7] * 4)
+    dip["total_steps"] = dip["finished_step"] = 4000
+    row = report.reach_table(report.group([dip], 4000), "full_fork")[2]
+    assert [c.strip() for c in row.split("|")[1:-1]][3:5] == ["1,000", "3,000"]
+    assert "Loop steps until the paper's FCDL values" in report.study_markdown([a, b], 4000)

@@ -355,6 +355,63 @@ def global_graph_table(groups, rule: str) -> list[str]:
     return [head, "|---|---|" + "---|" * (len(GRAPH_STEPS) + 3), *lines]
 
 
+# the paper's FCDL cells (Tables 1-2) that FCDL and its variants are timed against:
+# (label, record column, paper table, index in the table's row, accuracy)
+REACH_METRICS = (
+    ("test n = 2 reward", "test1/return", PAPER_REWARD, 1, False),
+    ("OOD n = 2 accuracy", "ood/test1/accuracy", PAPER_ACCURACY, 1, True),
+)
+
+
+def _curve(rec: Mapping[str, Any], key: str) -> dict[int, float]:
+    """One record's evaluations of column ``key`` by loop step."""
+    return {e["step"]: v for e in rec["evals"] if (v := _flat(e).get(key)) is not None}
+
+
+def _step_cell(step: int | None, last: int) -> str:
+    return f"{step:,}" if step is not None else f"not by {last:,}"
+
+
+def reach_table(groups, rule: str) -> list[str]:
+    """When FCDL and its variants (``fcdl_*``) reach the paper's FCDL values of test n = 2
+    reward and OOD n = 2 accuracy: the first evaluation at which the mean over the seeds is
+    at least the paper's value, the first from which it stays there to the last evaluation,
+    and each seed's first such evaluation (the seed mean at the steps every seed evaluated)."""
+    lines: list[str] = []
+    for m in _methods(groups, rule):
+        if m.split("_")[0] != "fcdl" or "fcdl" not in PAPER_REWARD.get(rule, {}):
+            continue
+        recs = groups[(rule, m)]
+        for label, key, table, i, pct in REACH_METRICS:
+            paper = table[rule]["fcdl"][i]
+            target = paper / 100.0 if pct else paper
+            curves = [_curve(r, key) for r in recs]
+            steps = sorted(set.intersection(*(set(c) for c in curves)))
+            if not steps:
+                continue
+            mean = {t: float(np.mean([c[t] for c in curves])) for t in steps}
+            first = next((t for t in steps if mean[t] >= target), None)
+            held = next(
+                (t for k, t in enumerate(steps) if all(mean[u] >= target for u in steps[k:])),
+                None,
+            )
+            each = " / ".join(
+                _step_cell(next((t for t in sorted(c) if c[t] >= target), None), max(c))
+                for c in curves
+            )
+            lines.append(
+                f"| {m} | {_seeds(recs)} | {label} ≥ {paper:.2f} | {_step_cell(first, steps[-1])} "
+                f"| {_step_cell(held, steps[-1])} | {each} |"
+            )
+    if not lines:
+        return []
+    head = (
+        "| method | seeds | paper's FCDL value | seed mean first reaches it | seed mean holds "
+        "it from | each seed first reaches it |"
+    )
+    return [head, "|---|---|---|---|---|---|", *lines]
+
+
 def provenance_lines(groups) -> list[str]:
     """Commits, machines, thread counts, loads and wall times of the runs in the tables."""
     commits: dict[str, list[str]] = {}
@@ -450,6 +507,15 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
         if magnetic:
             lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
     for rule in sorted({r for r, _ in groups}):
+        reach = reach_table(groups, rule)
+        if reach:
+            lines += [
+                f"#### Loop steps until the paper's FCDL values, {rule} (evaluations every "
+                "1,000 loop steps; the seed mean against the paper's 8-seed mean)",
+                "",
+                *reach,
+                "",
+            ]
         graphs = global_graph_table(groups, rule)
         if graphs:
             lines += [

@@ -199,7 +199,8 @@ class _MaskedMax(torch.autograd.Function):
 
     Masks are applied as float factors and offsets (``f + 0`` or ``-inf``; the gradient times
     ``1.0`` or ``0.0``): the same values as ``masked_fill`` / ``where`` on bool masks (up to
-    the sign of a zero gradient), which run several times slower on this CPU."""
+    the sign of a zero gradient), which measured several times slower on the project's
+    2-core CPU."""
 
     @staticmethod
     def forward(ctx, allowed: Tensor, *feats: Tensor) -> Tensor:  # noqa: ANN001

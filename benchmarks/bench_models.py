@@ -56,6 +56,15 @@ def _one_hot(idx: torch.Tensor, n: int) -> torch.Tensor:
     return Fn.one_hot(idx, n).float().reshape(*idx.shape[:-1], -1)
 
 
+def random_batch(gen: torch.Generator, B: int, H: int) -> SequenceBatch:
+    """``B`` random clean Chemical sequences of ``H`` steps (one-hot states and actions)."""
+    return SequenceBatch(
+        _one_hot(torch.randint(0, 5, (B, 10), generator=gen), 5),
+        Fn.one_hot(torch.randint(0, 50, (B, H), generator=gen), 50).float(),
+        _one_hot(torch.randint(0, 5, (B, H, 10), generator=gen), 5),
+    )
+
+
 def update_gflop(model, batch: SequenceBatch, opt: torch.optim.Optimizer) -> float:  # noqa: ANN001
     """Matmul-class GFLOP of one ``train_step`` (forward, backward, optimizer), counted by
     ``torch.utils.flop_counter.FlopCounterMode``: a floor on the update's time at a given
@@ -75,11 +84,7 @@ def bench_model(name: str, reps: int, seed: int = 0) -> dict:
     model = build_model(name, spec, seed=seed)
     model.rollout_memo = None  # the same inputs every repeat: time the computation itself
     B, H = 256, 3
-    batch = SequenceBatch(
-        _one_hot(torch.randint(0, 5, (B, 10), generator=gen), 5),
-        Fn.one_hot(torch.randint(0, 50, (B, H), generator=gen), 50).float(),
-        _one_hot(torch.randint(0, 5, (B, H, 10), generator=gen), 5),
-    )
+    batch = random_batch(gen, B, H)
     opt = model.make_optimizer()
     slow = name == "gnn"
     update = _time(lambda: model.train_step(batch, opt), reps=2 if slow else reps, warmup=1)

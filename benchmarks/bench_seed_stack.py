@@ -29,8 +29,8 @@ for _pkg in ("fcdl_sim", "fcdl_model"):
 
 import torch  # noqa: E402
 import torch.nn.functional as Fn  # noqa: E402
-from bench_models import _one_hot, _time  # noqa: E402
-from fcdl_model import SequenceBatch, build_model  # noqa: E402
+from bench_models import _one_hot, _time, random_batch  # noqa: E402
+from fcdl_model import build_model  # noqa: E402
 from fcdl_sim.chemical import chemical_spec  # noqa: E402
 
 
@@ -41,11 +41,7 @@ def stacked_times(name: str, stack: int, reps: int, seed: int = 0) -> dict:
     model = build_model(name, chemical_spec(), seed=seed)
     model.rollout_memo = None
     B, H = 256 * stack, 3
-    batch = SequenceBatch(
-        _one_hot(torch.randint(0, 5, (B, 10), generator=gen), 5),
-        Fn.one_hot(torch.randint(0, 50, (B, H), generator=gen), 50).float(),
-        _one_hot(torch.randint(0, 5, (B, H, 10), generator=gen), 5),
-    )
+    batch = random_batch(gen, B, H)
     opt = model.make_optimizer()
     update = _time(lambda: model.train_step(batch, opt), reps=reps, warmup=1)
     starts = _one_hot(torch.randint(0, 5, (10 * stack, 10), generator=gen), 5)

@@ -87,6 +87,13 @@ expand_queue() {  # one "budget rule method seed" line per run
 LOCKS="$DEST/runs/study/.locks"
 mkdir -p "$LOCKS"
 CELLS="$(expand_queue)"
+recorded() {  # STEPS RULE METHOD SEED: a record of at least STEPS loop steps is filed
+  # (reproduce.py skips a run whose record covers its config: fcdl_planner.sweep.covered)
+  local where="$DEST/results/chemical/$2" n
+  [ "$2" = magnetic ] && where="$DEST/results/magnetic"
+  n="$(grep -o '"finished_step": *[0-9]*' "$where/$3/seed$4/record.json" 2>/dev/null | grep -o '[0-9]*$')"
+  [ -n "$n" ] && [ "$n" -ge "$1" ]
+}
 status() {  # one line per queued run, then the counts
   local steps rule method seed dir state step n_done=0 n_run=0 n_part=0 n_queue=0
   while read -r steps rule method seed; do
@@ -96,6 +103,8 @@ status() {  # one line per queued run, then the counts
     [ "$step" = step ] && step=""
     if [ -f "$dir/done.json" ]; then
       state=done; n_done=$((n_done + 1))
+    elif recorded "$steps" "$rule" "$method" "$seed"; then
+      state="done (committed record)"; n_done=$((n_done + 1))
     elif ! flock -n 8 8> "$LOCKS/$rule.$method.s$seed.$steps.lock"; then
       state="running${step:+ (loop step $step)}"; n_run=$((n_run + 1))
     elif [ -n "$step" ]; then

@@ -156,7 +156,7 @@ def test_magnetic_preset_and_model_defaults() -> None:
         "head_dims": [128, 128, 128, 128],  # Table 6: 5 hidden layers on Magnetic
         "learn_upper": True,
         "learn_action": True,
-        "reg_coef": 0.1,
+        "reg_coef": 1.0,  # NCD's λ chosen by scripts/select_lambda.py (FCDL: 0.1)
     }
     mlp = load_config(None, ["env.name=magnetic", "model.name=mlp"])["model"]["config"]
     assert mlp["hidden_dims"] == [512, 512, 512, 512]

@@ -100,6 +100,14 @@ def test_record_covers_the_same_config_at_its_budget_only() -> None:
     assert not record_covers(rec, other)
 
 
+def test_a_record_from_before_a_key_existed_covers_the_key_at_its_default_only() -> None:
+    cfg = load_config(None, TINY)
+    older = {**cfg, "train": {k: v for k, v in cfg["train"].items() if k != "overlap"}}
+    rec = {"finished_step": 50, "config": older}
+    assert record_covers(rec, cfg)  # the record's run had no overlap: the default
+    assert not record_covers(rec, load_config(None, [*TINY, "train.overlap=true"]))
+
+
 def test_local_sweep_files_records_skips_them_and_reports_a_bad_run_once(tmp_path: Path) -> None:
     cfg = load_config(None, TINY)
     bad = load_config(None, [*TINY, "model.config={no_such_key: 1}", "seed=2"])

@@ -90,12 +90,13 @@ def test_magnetic_resume_matches_an_uninterrupted_run(tmp_path):
 
 def test_magnetic_model_defaults_are_overridable():
     cfg = apply_env_defaults(resolve_config(None, []), "magnetic", "ncd")
-    magnetic = {"learn_upper": True, "learn_action": True, "normalize": True, "reg_coef": 0.1,
+    magnetic = {"learn_upper": True, "learn_action": True, "normalize": True, "reg_coef": 1.0,
                 "head_dims": [128, 128, 128, 128]}  # fmt: skip
-    assert cfg["model"] == magnetic
+    assert cfg["model"] == magnetic  # NCD's λ: scripts/select_lambda.py's choice
     cfg = resolve_config(None, ["model.learn_upper=false", "model.normalize=false"])
     cfg = apply_env_defaults(cfg, "magnetic", "fcdl")
-    assert cfg["model"] == {**magnetic, "learn_upper": False, "normalize": False}
+    fcdl = {**magnetic, "reg_coef": 0.1}
+    assert cfg["model"] == {**fcdl, "learn_upper": False, "normalize": False}
     assert apply_env_defaults(resolve_config(None, []), "chemical", "fcdl")["model"] == {}
     assert apply_env_defaults(resolve_config(None, []), "magnetic", "mlp")["model"] == {
         "normalize": True,

@@ -39,17 +39,18 @@ def _exponents_as_floats(value: Any) -> Any:
 
 # Per-env model defaults, applied for keys a configuration does not set. Magnetic: the whole
 # graph (upper triangle and action column) is learned (the release's notes for Magnetic),
-# continuous variables are scaled (``normalize``) and the sparsity weight is 0.1 instead of
-# the release's 1e-3, which is too weak against the scaled loss (docs/models.md, results.md);
-# the paper's Table 6 sizes: 5 hidden layers of 128 for the masked block (input features + 4
+# continuous variables are scaled (``normalize``) and the sparsity weight (the release: 1e-3)
+# is the one scripts/select_lambda.py chooses without ground truth, by held-out NLL: FCDL 0.1,
+# NCD 1 (docs/results.md, "Magnetic: the sparsity weight λ chosen without ground truth"); the
+# paper's Table 6 sizes: 5 hidden layers of 128 for the masked block (input features + 4
 # head layers; Chemical: 4), MLP 512 x 4, CDL's CMI EMA 0.99, NPS 15 rules.
 _MAGNETIC_BLOCK = {"head_dims": [128, 128, 128, 128]}
-_MAGNETIC_GRAPH = {**_MAGNETIC_BLOCK, "learn_upper": True, "learn_action": True, "reg_coef": 0.1}
+_MAGNETIC_GRAPH = {**_MAGNETIC_BLOCK, "learn_upper": True, "learn_action": True}
 ENV_MODEL_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "magnetic": {
         "*": {"normalize": True},
-        "fcdl": _MAGNETIC_GRAPH,
-        "ncd": _MAGNETIC_GRAPH,
+        "fcdl": {**_MAGNETIC_GRAPH, "reg_coef": 0.1},
+        "ncd": {**_MAGNETIC_GRAPH, "reg_coef": 1.0},
         "oracle": _MAGNETIC_BLOCK,
         "mlp": {"hidden_dims": [512, 512, 512, 512]},
         "cdl": {"cmi_tau": 0.99},

@@ -19,6 +19,7 @@ bar (runs finished / total); each run writes its output, loop step included, to
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 import os
@@ -28,11 +29,12 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .config import DEFAULTS
 from .records import build_record, record_path, write_record
 
 Job = tuple[str, dict[str, Any], Path, str]
@@ -277,14 +279,28 @@ def job_record_path(cfg: dict[str, Any], method: str, records: Path) -> Path:
     return record_path(records, env, rule, method, int(cfg["seed"]))
 
 
+def _absent_as_default(cfg: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """``cfg`` with every key of ``defaults`` it lacks set to its default: a record written
+    before a key existed ran with that key's default (a new key's default keeps the old
+    behaviour, and a change of numbers is a named option, off by default)."""
+    out = copy.deepcopy(dict(cfg))
+    for key, value in defaults.items():
+        if key not in out:
+            out[key] = copy.deepcopy(value)
+        elif isinstance(value, Mapping) and isinstance(out[key], Mapping):
+            out[key] = _absent_as_default(out[key], value)
+    return out
+
+
 def record_covers(rec: dict[str, Any], cfg: dict[str, Any]) -> bool:
     """Whether a record holds a finished run of ``cfg`` (the same config apart from execution
-    keys, at least ``cfg``'s budget)."""
+    keys and keys added since the record, at their defaults; at least ``cfg``'s budget)."""
     budget = int(cfg["train"]["total_steps"])
     if int(rec.get("finished_step", -1)) < budget or "config" not in rec:
         return False
     keys = (*EXECUTION_KEYS, ("train", "total_steps"))
-    return _without(rec["config"], keys) == _without(cfg, keys)
+    recorded = _absent_as_default(rec["config"], DEFAULTS)
+    return _without(recorded, keys) == _without(cfg, keys)
 
 
 def covered(job: Job, records: Path | None) -> Path | None:

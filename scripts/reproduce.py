@@ -22,6 +22,7 @@ The paper's numbers (ICLR-2024 text) stand beside ours.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import os
 import sys
 from pathlib import Path
@@ -77,14 +78,32 @@ def run_dir(root: Path, rule: str, method: str, seed: int, steps: int) -> Path:
 
 def execute(jobs: list[tuple[str, dict[str, Any], Path, str]], workers: int, niceness: int,
             records: Path | None, backend: str = "local", address: str | None = None,
-            retries: int = 3) -> int:  # fmt: skip
+            retries: int = 3, deadline: float | None = None) -> int:  # fmt: skip
     """Run ``(label, cfg, out, method)`` jobs on ``backend`` (``fcdl_planner.sweep``): local
-    (in this process, or ``workers`` fresh processes) or Ray; returns the number that failed."""
-    outcomes = run_sweep(jobs, backend, workers, niceness, records, address, retries)
+    (in this process, or ``workers`` fresh processes) or Ray; returns the number that failed.
+    ``deadline`` (unix time): jobs that would not finish by then are not started."""
+    outcomes = run_sweep(
+        jobs, backend, workers, niceness, records, address, retries, deadline=deadline
+    )
     failed = [o.label for o in outcomes if o.status == "failed"]
     if failed:
         print(f"[reproduce] failed (errors above): {', '.join(failed)}", file=sys.stderr)
     return len(failed)
+
+
+def parse_deadline(text: str) -> float:
+    """``--deadline``: unix seconds, or an ISO 8601 time (``2026-12-21T19:15``, without a zone
+    the machine's local time) -> unix seconds."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    try:
+        return dt.datetime.fromisoformat(text).timestamp()
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is neither unix seconds nor an ISO 8601 time (e.g. 2026-12-21T19:15)"
+        ) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,6 +155,12 @@ def main(argv: list[str] | None = None) -> int:
         default="results",
         help="folder of the compact run records (written as runs finish, read by the tables)",
     )
+    p.add_argument(
+        "--deadline", type=parse_deadline, default=None,
+        help="do not start a run that would not finish by this time (unix seconds or ISO "
+        "8601): its expected wall time from the committed records of its method, 3 h for a "
+        "method without records; so that no run is cut off when a session ends",
+    )  # fmt: skip
     args = p.parse_args(argv)
     if args.address and args.backend != "ray":
         p.error("--address needs --backend ray")
@@ -181,8 +206,9 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         failed = execute(
-            jobs, args.jobs, args.nice, records, args.backend, args.address, args.retries
-        )
+            jobs, args.jobs, args.nice, records, args.backend, args.address, args.retries,
+            args.deadline,
+        )  # fmt: skip
     recs = load_records(records)
     section = report.study_markdown(recs, args.steps)
     print(section)

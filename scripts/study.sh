@@ -15,7 +15,10 @@
 #
 # Arguments: the checkout whose results/ receives the records (default: this one) and, as
 # STUDY_JOBS / STUDY_NICE / STUDY_AUTOGROUP_NICE / STUDY_QUEUE in the environment, the layout
-# and the queue. `bash scripts/study.sh --status [checkout]` prints every queued run's state
+# and the queue. STUDY_DEADLINE (ISO 8601 time or unix seconds; e.g. the end of a session,
+# after which the machine's runs/ may be gone): a run that would not finish by then, by its
+# method's committed records, is not started (the workers go on down the queue for runs that
+# fit), so no run is cut off. `bash scripts/study.sh --status [checkout]` prints every queued run's state
 # (done, running, started: its last logged loop step, or queued) and starts nothing.
 set -euo pipefail
 STATUS=0
@@ -43,7 +46,8 @@ run_one() {  # STEPS RULE METHOD SEED
         --records "$DEST/results/magnetic/lambda" || return 76 ;;
   esac
   "$PY" scripts/reproduce.py --jobs 1 --nice "$NICE" --steps "$1" --rules "$2" \
-    --methods "$3" --seeds "$4" --root "$DEST/runs/study" --records "$DEST/results"
+    --methods "$3" --seeds "$4" --root "$DEST/runs/study" --records "$DEST/results" \
+    ${STUDY_DEADLINE:+--deadline "$STUDY_DEADLINE"}
 }
 # The queue, in order: "budget rules methods seeds" per line, expanded to single runs
 # (seed-major within a line, so a line's first seeds of every method come first);

@@ -1,5 +1,6 @@
 """Sweep execution without Ray: run locks (stale, live, a retried task's own), the run log's
-step lines, record-based skipping, the local backend's records and its error reports."""
+step lines, record-based skipping, deadline-based deferral, the local backend's records and its
+error reports."""
 
 from __future__ import annotations
 
@@ -13,12 +14,14 @@ from pathlib import Path
 import pytest
 import torch
 from fcdl_planner.config import load_config
+from fcdl_planner.records import write_record
 from fcdl_planner.sweep import (
     ATTEMPTS_FILE,
     LOCK_STALE_S,
     LOG_FILE,
     LineLog,
     covered,
+    deferral,
     execute,
     record_covers,
     record_numbers,
@@ -106,6 +109,29 @@ def test_a_record_from_before_a_key_existed_covers_the_key_at_its_default_only()
     rec = {"finished_step": 50, "config": older}
     assert record_covers(rec, cfg)  # the record's run had no overlap: the default
     assert not record_covers(rec, load_config(None, [*TINY, "train.overlap=true"]))
+
+
+def test_a_run_is_not_started_when_its_methods_records_say_it_ends_after_the_deadline(
+    tmp_path: Path,
+) -> None:
+    cfg = load_config(None, TINY)  # mlp, full_fork, 50 loop steps
+    job = ("mlp s1", cfg, tmp_path / "run", "mlp")
+    records = tmp_path / "records"
+    assert deferral(job, records, deadline=100.0, unknown_s=20.0, now=0.0) is None
+    assert "no record" in deferral(job, records, deadline=10.0, unknown_s=20.0, now=0.0)
+    # an earlier mlp run: 2 s per loop step -> 100 s for 50 steps, 110 s with the margin
+    done = {"env": "chemical", "rule": "full_fork", "method": "mlp", "seed": 2}
+    write_record({**done, "wall_s": 100.0, "finished_step": 50}, records)
+    write_record({**done, "method": "fcdl", "wall_s": 1.0, "finished_step": 50}, records)
+    assert "needs ~2 min" in deferral(job, records, deadline=100.0, unknown_s=0.0, now=0.0)
+    assert deferral(job, records, deadline=120.0, unknown_s=0.0, now=0.0) is None
+    (tmp_path / "run").mkdir()  # started: 25 of 50 steps left -> 55 s
+    (tmp_path / "run" / "checkpoint.json").write_text(json.dumps({"step": 25}))
+    assert deferral(job, records, deadline=60.0, unknown_s=0.0, now=0.0) is None
+    # the sweep does not start it
+    out = execute([job], "local", records=records, deadline=time.time() + 30.0)
+    assert out[0].status == "skipped" and "not started" in out[0].message
+    assert not (tmp_path / "run" / "config.yaml").exists()
 
 
 def test_local_sweep_files_records_skips_them_and_reports_a_bad_run_once(tmp_path: Path) -> None:

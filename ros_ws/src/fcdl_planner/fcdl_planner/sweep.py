@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import DEFAULTS
-from .records import build_record, record_path, write_record
+from .records import build_record, load_records, record_path, write_record
 
 Job = tuple[str, dict[str, Any], Path, str]
 LOG_FILE = "run.log"
@@ -317,6 +317,55 @@ def covered(job: Job, records: Path | None) -> Path | None:
         return None
 
 
+def expected_wall_s(job: Job, records: Path | None) -> float | None:
+    """Wall seconds ``job`` still needs: the committed records' wall time per loop step of its
+    method (its rule's records, else any of its env's) times the loop steps left (a started
+    run continues from its last checkpoint). None: no record of the method to go by.
+
+    The records were timed in the layout they ran in (the study's: two runs side by side), so
+    the estimate holds for that layout."""
+    if records is None or not Path(records).is_dir():
+        return None
+    _, cfg, out, method = job
+    env = cfg["env"]["name"]
+    rule = cfg["env"]["rule"] if env == "chemical" else env
+    same = [r for r in load_records(records) if r["method"] == method and r["env"] == env]
+    mine = [r for r in same if r["rule"] == rule] or same
+    per_step = sorted(r["wall_s"] / r["finished_step"] for r in mine if r.get("finished_step"))
+    if not per_step:
+        return None
+    done = 0
+    state = Path(out) / "checkpoint.json"
+    if state.exists():
+        try:
+            done = int(json.loads(state.read_text())["step"])
+        except (OSError, ValueError, KeyError):
+            done = 0
+    left = max(int(cfg["train"]["total_steps"]) - done, 0)
+    return per_step[len(per_step) // 2] * left  # the median run's pace
+
+
+def deferral(job: Job, records: Path | None, deadline: float, unknown_s: float,
+             now: float | None = None) -> str | None:  # fmt: skip
+    """Why ``job`` should not start before the ``deadline`` (unix time), or None if it would
+    finish by then: its expected wall time (:func:`expected_wall_s`, with a 10 % margin; a
+    method without records is taken to need ``unknown_s``) exceeds the time left. A run not
+    started cannot be lost when the session running it ends."""
+    left = deadline - (time.time() if now is None else now)
+    need = expected_wall_s(job, records)
+    basis = "from its method's records"
+    if need is None:
+        need, basis = unknown_s, "no record of its method: assumed"
+    else:
+        need *= 1.1
+    if need <= left:
+        return None
+    return (
+        f"not started: needs ~{need / 60:.0f} min ({basis}), "
+        f"{max(left, 0) / 60:.0f} min left before the deadline"
+    )
+
+
 def record_numbers(rec: dict[str, Any]) -> dict[str, Any]:
     """A record without what depends on the machine or the run's history (provenance, wall
     and CPU times, execution keys): equal for two runs of one config and seed."""
@@ -367,12 +416,16 @@ def execute(
     address: str | None = None,
     retries: int = 3,
     report: Callable[[str], None] | None = None,
+    deadline: float | None = None,
+    unknown_s: float = 3 * 3600.0,
 ) -> list[Outcome]:
     """Run ``jobs`` on ``backend`` (``local`` or ``ray``); returns one :class:`Outcome` each.
 
     ``workers``: runs side by side (local processes, or the CPUs of a local Ray started for
     the sweep; ignored with ``address``, where the cluster's CPUs decide). ``records``: file
-    each finished run's record there and skip jobs whose record already covers them."""
+    each finished run's record there and skip jobs whose record already covers them.
+    ``deadline`` (unix time): skip jobs that would not finish by then (:func:`deferral`,
+    judged for each job as if it started now)."""
     if backend not in ("local", "ray"):
         raise ValueError(f"backend: {backend!r} is not one of local, ray")
     if retries < 0:
@@ -384,9 +437,11 @@ def execute(
     say = report or bar.write
     for job in jobs:
         have = covered(job, records)
-        if have is not None:
-            outcomes.append(Outcome(job[0], "skipped", f"skipped (record {have})", have))
-            say(f"[{job[0]}] {outcomes[-1].message}")
+        why = None if have or deadline is None else deferral(job, records, deadline, unknown_s)
+        if have is not None or why is not None:
+            msg = f"skipped (record {have})" if have else f"skipped ({why})"
+            outcomes.append(Outcome(job[0], "skipped", msg, have))
+            say(f"[{job[0]}] {msg}")
             bar.update(1)
         else:
             todo.append(job)

@@ -18,7 +18,8 @@
 # and the queue. STUDY_DEADLINE (ISO 8601 time or unix seconds; e.g. the end of a session,
 # after which the machine's runs/ may be gone): a run that would not finish by then, by its
 # method's committed records, is not started (the workers go on down the queue for runs that
-# fit), so no run is cut off. `bash scripts/study.sh --status [checkout]` prints every queued run's state
+# fit), so no run is cut off. STUDY_RUNS: the folder of the run directories (default
+# <checkout>/runs/study); a folder outside the checkout outlives a work tree laid anew. `bash scripts/study.sh --status [checkout]` prints every queued run's state
 # (done, running, started: its last logged loop step, or queued) and starts nothing.
 set -euo pipefail
 STATUS=0
@@ -26,6 +27,7 @@ if [ "${1:-}" = --status ]; then STATUS=1; shift; fi  # print each queued run's 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEST="$(cd "${1:-$ROOT}" && pwd)"
 PY="${STUDY_PYTHON:-$DEST/.venv/bin/python}"
+RUNS="${STUDY_RUNS:-$DEST/runs/study}"  # the run directories (checkpoints; not committed)
 JOBS="${STUDY_JOBS:-2}"
 NICE="${STUDY_NICE:-10}"
 cd "$ROOT"
@@ -46,7 +48,7 @@ run_one() {  # STEPS RULE METHOD SEED
         --records "$DEST/results/magnetic/lambda" || return 76 ;;
   esac
   "$PY" scripts/reproduce.py --jobs 1 --nice "$NICE" --steps "$1" --rules "$2" \
-    --methods "$3" --seeds "$4" --root "$DEST/runs/study" --records "$DEST/results" \
+    --methods "$3" --seeds "$4" --root "$RUNS" --records "$DEST/results" \
     ${STUDY_DEADLINE:+--deadline "$STUDY_DEADLINE"}
 }
 # The queue, in order: "budget rules methods seeds" per line, expanded to single runs
@@ -88,7 +90,7 @@ expand_queue() {  # one "budget rule method seed" line per run
     done
   done <<< "$QUEUE"
 }
-LOCKS="$DEST/runs/study/.locks"
+LOCKS="$RUNS/.locks"
 mkdir -p "$LOCKS"
 CELLS="$(expand_queue)"
 recorded() {  # STEPS RULE METHOD SEED: a record of at least STEPS loop steps is filed
@@ -101,7 +103,7 @@ recorded() {  # STEPS RULE METHOD SEED: a record of at least STEPS loop steps is
 status() {  # one line per queued run, then the counts
   local steps rule method seed dir state step n_done=0 n_run=0 n_part=0 n_queue=0
   while read -r steps rule method seed; do
-    dir="$DEST/runs/study/$rule/$method/s${seed}_steps$steps"
+    dir="$RUNS/$rule/$method/s${seed}_steps$steps"
     step=""
     [ -f "$dir/train.csv" ] && step="$(tail -n 1 "$dir/train.csv" | cut -d, -f1)"
     [ "$step" = step ] && step=""

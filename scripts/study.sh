@@ -63,21 +63,22 @@ QUEUE="${STUDY_QUEUE:-
 16100 full_chain mlp,oracle,cdl     1-3
 16100 full_chain fcdl,ncd           4-5
 16100 full_fork  fcdl_free,ncd_free 1-3
-16100 full_fork  modular,grader,nps 1-3
-16100 full_chain modular,grader,nps 1-3
+16100 full_fork  modular,nps        1-3
+16100 full_chain modular,nps        1-3
 5000  magnetic   mlp,modular,gnn,nps,cdl,oracle,ncd,fcdl 1-3
 16100 full_fork  fcdl_kmeans,fcdl_revive 1-3
-9000  full_fork  gnn                1-3
-9000  full_chain gnn                1-3
+9000  full_fork  grader,gnn         1-3
+9000  full_chain grader,gnn         1-3
 }"
 # Notes on the queue. CDL (own networks), GRADER (GRU), NPS: docs/models.md. Magnetic: every
 # column of Table 1 but GRADER's (categorical only) at the Magnetic preset's 5,000 loop steps;
 # FCDL's and NCD's sparsity weight is the one chosen without ground truth by
 # scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS). fcdl_kmeans / fcdl_revive:
-# beyond the paper (k-means codebook initialisation, dead-code revival). GNN at a reduced
-# budget: ~2.2 s per loop step at the paper's sizes on one core here (docs/results.md,
-# "Speed"), ~9 h per full-budget run; its table (docs/results.md, study-tables-9000) reads
-# every other method's full-budget runs at step 9,000.
+# beyond the paper (k-means codebook initialisation, dead-code revival). GRADER and GNN at a
+# reduced budget: one update and five 640-candidate roll-outs take ~2.6 s (GRADER) and ~2.3 s
+# (GNN) on one core here (docs/results.md, "Dynamics models"), ~10 h per full-budget run;
+# their table (docs/results.md, study-tables-9000) reads every other method's full-budget
+# runs at step 9,000.
 expand_queue() {  # one "budget rule method seed" line per run
   local steps rules methods seeds seed rule method
   while read -r steps rules methods seeds; do

@@ -78,8 +78,9 @@ def discover(rule: str, seed: int, checkpoints: list[int]) -> list[dict[str, int
             buffer.add_episodes(**collect_random_episodes(env, NUM_ENVS, rng))
             model.observe_data(buffer)
         found = model.graph().cpu().numpy()
-        rows.append({"episodes": target, "transitions": int(buffer.num_transitions),
-                     "discoveries": int(model.discoveries), **graph_counts(found, true)})  # fmt: skip
+        counts = graph_counts(found, true)
+        seen = {"episodes": target, "transitions": int(buffer.num_transitions)}
+        rows.append({**seen, "discoveries": int(model.discoveries), **counts})
     return rows
 
 
@@ -105,8 +106,11 @@ def build_record(rules: list[str], seeds: list[int], checkpoints: list[int], arg
         "true_edges": {r: true_edges(r) for r in rules},
         "runs": runs,
         "wall_s": time.time() - t0,
-        "provenance": {"commit": code_commit(ROOT), "machine": machine_info(),
-                       "packages": package_versions()},  # fmt: skip
+        "provenance": {
+            "commit": code_commit(ROOT),
+            "machine": machine_info(),
+            "packages": package_versions(),
+        },  # fmt: skip
     }
 
 
@@ -116,9 +120,10 @@ def markdown(rec: dict[str, Any]) -> str:
         f"Command: `{rec['command'].strip()}`; discovery every {rec['discover_every']} stored "
         f"episodes, p < {rec['p_value']:g}; {rec['policy']}. Edges of the true global graph: "
         + ", ".join(f"{r} {n}" for r, n in rec["true_edges"].items())
-        + " (of N × (N + M) = 110).",
+        + " (of N × (N + M) = 10 × 11 = 110 entries).",
         "",
-        "| rule | seeds | episodes (transitions) | edges | missing | extra | most parents of a node |",
+        "| rule | seeds | episodes (transitions) | edges | missing | extra "
+        "| most parents of a node |",
         "|---|---|---|---|---|---|---|",
     ]
     rules = list(dict.fromkeys(r["rule"] for r in rec["runs"]))

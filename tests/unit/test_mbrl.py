@@ -172,6 +172,22 @@ def test_magnetic_preset_and_model_defaults() -> None:
     assert load_config(None)["model"]["config"] == {}  # Chemical: no model defaults
 
 
+@pytest.mark.parametrize("name", ["ncd", "oracle", "cdl", "mlp", "modular", "nps", "gnn"])
+def test_every_magnetic_column_runs_in_the_loop(name: str, tmp_path: Path) -> None:
+    """Table 1's Magnetic columns (all but GRADER, categorical only): each model, small,
+    through warm-up, updates and one evaluation on Magnetic's raw-MuJoCo backend."""
+    from test_models_toydata import SMALL
+
+    small = json.dumps({k: v for k, v in SMALL[name].items() if k != "lr"})
+    cfg = [x for x in MAGNETIC_TINY if not x.startswith(("model.name", "model.config"))]
+    cfg += [f"model.name={name}", f"model.config={small}", "train.total_steps=75"]
+    summary = train(load_config(None, cfg), tmp_path)
+    assert summary["step"] == 75 and summary["updates"] == 25
+    rows = _rows(tmp_path / "eval.csv")
+    assert [r["step"] for r in rows] == ["50", "75"]
+    assert 0.0 <= float(rows[-1]["test/return"]) <= 25.0
+
+
 def test_magnetic_loop_runs_and_resumes_exactly(tmp_path: Path) -> None:
     """The loop on Magnetic (raw-MuJoCo backend): continuous actions within bounds, the
     Magnetic eval columns, the normalisation fitted once and restored on resume."""

@@ -58,8 +58,8 @@ QUEUE="${STUDY_QUEUE:-
 16100 full_fork  fcdl,ncd           1-3
 16100 full_fork  mlp,oracle         1-3
 16100 full_fork  cdl                1-3
-16100 full_fork  fcdl,ncd           4-5
 16100 full_chain fcdl,ncd           1-3
+16100 full_fork  fcdl,ncd           4-5
 16100 full_chain mlp,oracle,cdl     1-3
 16100 full_chain fcdl,ncd           4-5
 16100 full_fork  fcdl_free,ncd_free 1-3

@@ -65,6 +65,21 @@ def test_discovery_recovers_a_planted_graph_without_the_order() -> None:
     assert not {e for e in extra if e[0] != 4}, extra  # no false edge into x0..x3
 
 
+def test_a_later_discovery_tests_only_the_edges_not_yet_known() -> None:
+    """``known`` entries are not tested (False in the result), every other entry is as
+    without it; so the model's graph, known | found, is what a test of every entry gives."""
+    gen = torch.Generator().manual_seed(0)
+    s = torch.randint(0, C, (4000, N), generator=gen)
+    a = torch.randint(0, A, (4000,), generator=gen)
+    args = (s.numpy(), a[:, None].numpy(), toy_step(s, a).numpy(), [C] * N, 0.01)
+    full = discover_edges(*args)
+    known = np.zeros_like(full)
+    known[1, 0] = known[2, 3] = known[0, N] = True  # two found edges and one not found
+    part = discover_edges(*args, known=known)
+    assert not (part & known).any()
+    assert np.array_equal(part | known, full | known)
+
+
 def test_gradients_reach_every_parameter_and_the_graph_sets_the_parents() -> None:
     from test_models_toydata import toy_batch
 

@@ -60,26 +60,34 @@ def chi_square_p_value(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def discover_edges(
-    states: np.ndarray, actions: np.ndarray, next_states: np.ndarray, n: list[int], p_value: float
+    states: np.ndarray,
+    actions: np.ndarray,
+    next_states: np.ndarray,
+    n: list[int],
+    p_value: float,
+    known: np.ndarray | None = None,
 ) -> np.ndarray:
     """Edges found by the tests, bool ``[N, N+M]`` (self edges not included).
 
     ``states``/``next_states`` ``[T, N]`` and ``actions`` ``[T, M]`` are class indices;
     ``n[j]`` is the number of classes of state variable j. Every current-state variable
-    i != j and every action variable is tested against the change of j."""
+    i != j and every action variable is tested against the change of j, except the entries
+    already ``known`` (bool ``[N, N+M]``): they are not tested and come back False (a
+    discovery that only adds edges needs no test of an edge it has)."""
     N, M = states.shape[1], actions.shape[1]
     found = np.zeros((N, N + M), dtype=bool)
+    todo = ~np.eye(N, N + M, dtype=bool)
+    if known is not None:
+        todo &= ~known
     moved = (states != next_states).any(axis=1)
     s, a, s2 = states[moved], actions[moved], next_states[moved]
     if len(s) < 2:
         return found
-    for j in range(N):
+    inputs = np.concatenate([s, a], axis=1)  # column i: state i, then the actions
+    for j in np.flatnonzero(todo.any(1)):
         change = np.where(s2[:, j] == s[:, j], 0, 1 + s[:, j] * n[j] + s2[:, j])
-        for i in range(N):
-            if i != j:
-                found[j, i] = chi_square_p_value(s[:, i], change) < p_value
-        for m in range(M):
-            found[j, N + m] = chi_square_p_value(a[:, m], change) < p_value
+        for i in np.flatnonzero(todo[j]):
+            found[j, i] = chi_square_p_value(inputs[:, i], change) < p_value
     return found
 
 
@@ -293,16 +301,22 @@ class GRADERModel(DynamicsModel):
     @torch.no_grad()
     def observe_data(self, buffer) -> None:  # noqa: ANN001
         """Run a discovery on every stored transition when ``discover_every`` more episodes
-        arrived since the last one (``buffer``: an ``EpisodeReplayBuffer``)."""
+        arrived since the last one (``buffer``: an ``EpisodeReplayBuffer``). After the first,
+        a discovery only adds edges, so it tests only the entries not in the graph yet (none,
+        once the graph is complete)."""
         due = buffer.num_episodes // int(self.config.discover_every)
         if due <= int(self.discoveries):
             return
-        s, a, s2 = buffer.transition_classes("all")
-        found = discover_edges(s, a, s2, [v.n for v in self.spec.state], self.config.p_value)
-        found = torch.as_tensor(found, device=self.edges.device)
-        found[:, : self.N] |= torch.eye(self.N, dtype=torch.bool, device=found.device)
-        if int(self.discoveries) == 0:
-            self.edges.copy_(found)
-        else:
-            self.edges.logical_or_(found)
+        first = int(self.discoveries) == 0
+        known = None if first else self.edges.cpu().numpy()
+        if known is None or not known.all():
+            s, a, s2 = buffer.transition_classes("all")
+            n = [v.n for v in self.spec.state]
+            found = discover_edges(s, a, s2, n, self.config.p_value, known)
+            found = torch.as_tensor(found, device=self.edges.device)
+            found[:, : self.N] |= torch.eye(self.N, dtype=torch.bool, device=found.device)
+            if first:
+                self.edges.copy_(found)
+            else:
+                self.edges.logical_or_(found)
         self.discoveries.fill_(due)

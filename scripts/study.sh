@@ -63,9 +63,9 @@ QUEUE="${STUDY_QUEUE:-
 16100 full_chain mlp,oracle,cdl     1-3
 16100 full_chain fcdl,ncd           4-5
 16100 full_fork  fcdl_free,ncd_free 1-3
+5000  magnetic   fcdl,ncd,oracle,mlp,modular,cdl,nps,gnn 1-3
 16100 full_fork  modular,nps        1-3
 16100 full_chain modular,nps        1-3
-5000  magnetic   mlp,modular,gnn,nps,cdl,oracle,ncd,fcdl 1-3
 16100 full_fork  fcdl_kmeans,fcdl_revive 1-3
 9000  full_fork  grader,gnn         1-3
 9000  full_chain grader,gnn         1-3

@@ -138,8 +138,11 @@ def markdown(rec: dict[str, Any]) -> str:
             lines.append(f"| {rule} | {seeds} | {row['episodes']} ({row['transitions']:,}) | "
                          + " | ".join(cells) + " |")  # fmt: skip
     commit = (rec["provenance"]["commit"].get("commit") or "?")[:7]
-    lines += ["", f"Cells: seed mean [min, max]. Record: `{RECORD.relative_to(ROOT)}`, "
-              f"commit `{commit}`, {rec['wall_s']:.0f} s."]  # fmt: skip
+    m = rec["provenance"]["machine"]
+    lines += ["", f"Cells: seed mean [min, max]; the paper reports no discovered-graph counts "
+              f"for GRADER. Record: `{RECORD.relative_to(ROOT)}`, commit `{commit}`, "
+              f"{m['cpu']} {m['cores']} cores, 1-min load {m['load_avg'][0]:.1f} at the end, "
+              f"{rec['wall_s']:.0f} s."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -10,6 +10,12 @@ the reference kernel does in that time — the same number on a machine twice as
 one when a neighbour halves its share of the core.
 
     python benchmarks/reference.py          # prints the kernel's GFLOP/s here and now
+    python benchmarks/reference.py --per-core   # also one-thread GFLOP/s pinned to each core
+    python benchmarks/reference.py --per-core --repeat 5 --out FILE   # five readings, to a file
+
+On a shared host the cores need not run at one speed: a neighbour on the physical core behind
+one virtual CPU slows only that one, and a one-thread run placed there by the scheduler is
+slower for no reason in its own code. ``--per-core`` shows it (Linux only).
 """
 
 from __future__ import annotations
@@ -17,35 +23,30 @@ from __future__ import annotations
 import json
 import os
 import platform
-import statistics
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
-SHAPE = (10, 256, 128, 128)  # batch, rows, inner, cols
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT / "ros_ws" / "src" / "fcdl_model") not in sys.path:
+    sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "fcdl_model"))
+
+from fcdl_model.runtime import reference_gflops as kernel_gflops  # noqa: E402
 
 
-def kernel_gflops(threads: int, reps: int = 40) -> float:
-    """Median GFLOP/s of the reference batched matmul at ``threads`` torch threads."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
+def per_core_gflops(reps: int = 40) -> dict[int, float]:
+    """One-thread GFLOP/s of the reference kernel with this thread pinned to each core in turn
+    (``os.sched_setaffinity``; the affinity is restored afterwards)."""
+    cores = sorted(os.sched_getaffinity(0))
+    out: dict[int, float] = {}
     try:
-        b, n, k, m = SHAPE
-        gen = torch.Generator().manual_seed(0)
-        x = torch.randn(b, n, k, generator=gen)
-        w = torch.randn(b, k, m, generator=gen)
-        out = torch.empty(b, n, m)
-        for _ in range(5):
-            torch.bmm(x, w, out=out)
-        times = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            torch.bmm(x, w, out=out)
-            times.append(time.perf_counter() - t0)
-        return 2.0 * b * n * k * m / statistics.median(times) / 1e9
+        for core in cores:
+            os.sched_setaffinity(0, {core})
+            out[core] = round(kernel_gflops(1, reps), 2)
     finally:
-        torch.set_num_threads(before)
+        os.sched_setaffinity(0, cores)
+    return out
 
 
 def reference() -> dict[str, Any]:
@@ -71,4 +72,24 @@ def reference_units(seconds: float, ref: dict[str, Any]) -> float:
 
 
 if __name__ == "__main__":
-    print(json.dumps(reference(), indent=1))
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--per-core", action="store_true", help="also the one-thread GFLOP/s on each core"
+    )
+    parser.add_argument("--repeat", type=int, default=1, help="readings, one after the other")
+    parser.add_argument("--out", type=Path, help="write the readings (a JSON list) here")
+    args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
+    readings = []
+    for _ in range(args.repeat):
+        result = reference()
+        if args.per_core:
+            result["gflops_1thread_per_core"] = per_core_gflops()
+        readings.append(result)
+    text = json.dumps(readings if args.repeat > 1 or args.out else readings[0], indent=1)
+    if args.out:
+        args.out.write_text(text + "\n")
+    print(text)

@@ -86,6 +86,9 @@ def test_record_of_a_finished_run(tmp_path: Path) -> None:
     seg = rec["provenance"][-1]
     assert seg["versions"]["torch"].split("+")[0] == torch.__version__.split("+")[0]
     assert seg["machine"]["torch_threads"] == 1 and seg["machine"]["cores"] >= 1
+    # the host's speed at both ends of every segment (the reference kernel, GFLOP/s)
+    for s in rec["provenance"]:
+        assert s["reference_gflops_1thread"] > 0 and s["reference_gflops_1thread_end"] > 0
     assert set(rec["timing"]["wall"]) == {"env", "plan", "update", "eval", "checkpoint"}
     assert len(rec["episodes"]["return_mean"]) == 3
     graphs = rec["code_graphs"]

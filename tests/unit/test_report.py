@@ -164,3 +164,23 @@ def test_reach_table_times_fcdl_and_its_variants_against_the_papers_values() -> 
     row = report.reach_table(report.group([dip], 4000), "full_fork")[2]
     assert [c.strip() for c in row.split("|")[1:-1]][3:5] == ["1,000", "3,000"]
     assert "Loop steps until the paper's FCDL values" in report.study_markdown([a, b], 4000)
+
+
+def test_provenance_lines_give_the_host_speed_only_where_segments_measured_it() -> None:
+    seg = {"commit": "a" * 40, "machine": {"cpu": "X", "cores": 2, "torch_threads": 1}}
+    old = {"seed": 1, "wall_s": 600.0, "provenance": [dict(seg)]}
+    new = {
+        "seed": 2,
+        "wall_s": 1200.0,
+        "provenance": [
+            {**seg, "reference_gflops_1thread": 80.4, "reference_gflops_1thread_end": 33.2},
+            {**seg, "reference_gflops_1thread": 50.0},  # cut off: no reading at its end
+        ],
+    }
+    assert not any("host speed" in x for x in report.provenance_lines({("r", "m"): [old]}))
+    lines = report.provenance_lines({("r", "m"): [old, new]})
+    assert [x for x in lines if "host speed" in x] == [
+        "- host speed at segment starts and ends (reference kernel, one thread; "
+        "`benchmarks/reference.py`): 33–80 GFLOP/s, 3 readings"
+    ]
+    assert "- wall time per run: 10–20 min (median 15)" in lines

@@ -5,6 +5,9 @@ freed) with fresh pages from the kernel, so every new ``[10, 640, 128]`` activat
 forward pass pays page faults; on this project's models that is ~35% of a 640-row
 prediction in a fresh process. :func:`keep_freed_memory` keeps large blocks in the heap
 instead (the memory is reused by the next call and not returned to the system).
+
+:func:`reference_gflops` times a fixed kernel, so that a wall time can be read against how
+fast the host was at the time (benchmarks and run records keep it beside their times).
 """
 
 from __future__ import annotations
@@ -12,7 +15,9 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import statistics
 import sys
+import time
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -58,3 +63,33 @@ def thread_layout(requested: int) -> str:
             else ""
         )
     )
+
+
+REFERENCE_SHAPE = (10, 256, 128, 128)  # batch, rows, inner, cols
+
+
+def reference_gflops(threads: int = 1, reps: int = 40) -> float:
+    """Median GFLOP/s of the reference kernel at ``threads`` torch threads: a float32 batched
+    matmul ``[10, 256, 128] @ [10, 128, 128]`` (ten heads' generative layer on a 256-row
+    batch, the shape that dominates the models' cost). Uses its own generator; the thread
+    count is restored afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        b, n, k, m = REFERENCE_SHAPE
+        gen = torch.Generator().manual_seed(0)
+        x = torch.randn(b, n, k, generator=gen)
+        w = torch.randn(b, k, m, generator=gen)
+        out = torch.empty(b, n, m)
+        for _ in range(5):
+            torch.bmm(x, w, out=out)
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            torch.bmm(x, w, out=out)
+            times.append(time.perf_counter() - t0)
+        return 2.0 * b * n * k * m / statistics.median(times) / 1e9
+    finally:
+        torch.set_num_threads(before)

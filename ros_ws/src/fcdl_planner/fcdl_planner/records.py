@@ -2,7 +2,8 @@
 
 A run directory (``runs/...``, not committed) holds weights, replay buffer and full logs. Its
 *record* is kilobytes: the resolved config, every provenance segment (commit, dirty flag,
-package versions, machine, threads, load; one segment per start or resume), wall and CPU time
+package versions, machine, threads, load and the host's speed by the reference kernel at its
+start and end; one segment per start or resume), wall and CPU time
 per loop phase, every evaluation record, per-episode training returns as columns and the final
 per-code graphs. Records live under ``results/<env>/<rule>/<method>/seed<k>/record.json``;
 the tables and figures of ``docs/results.md`` are built from them alone
@@ -56,6 +57,14 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def host_speed() -> float:
+    """The reference kernel's one-thread GFLOP/s now (:func:`fcdl_model.runtime.reference_gflops`,
+    ~0.1 s): how fast the host was when a segment started or ended."""
+    from fcdl_model.runtime import reference_gflops
+
+    return round(reference_gflops(1), 2)
+
+
 def machine_info() -> dict[str, Any]:
     """Platform, CPU model, cores, torch's CPU kernel level and thread counts, load average."""
     import torch
@@ -96,6 +105,7 @@ def start_segment(run_dir: Path, step: int) -> None:
             **code_commit(),
             "versions": package_versions(),
             "machine": machine_info(),
+            "reference_gflops_1thread": host_speed(),
         }
     )
     _write_json(path, segments)
@@ -110,6 +120,7 @@ def end_segment(run_dir: Path, step: int) -> None:
     if segments:
         segments[-1]["step_to"] = int(step)
         segments[-1]["load_avg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+        segments[-1]["reference_gflops_1thread_end"] = host_speed()
     _write_json(path, segments)
 
 

@@ -415,7 +415,7 @@ def reach_table(groups, rule: str) -> list[str]:
 def provenance_lines(groups) -> list[str]:
     """Commits, machines, thread counts, loads and wall times of the runs in the tables."""
     commits: dict[str, list[str]] = {}
-    machines, walls, loads, loads_end = set(), [], [], []
+    machines, walls, loads, loads_end, speeds = set(), [], [], [], []
     for (rule, m), recs in sorted(groups.items()):
         for r in recs:
             for seg in r["provenance"]:
@@ -430,6 +430,11 @@ def provenance_lines(groups) -> list[str]:
                     loads.append(mc["load_avg"][0])
                 if seg.get("load_avg_end"):
                     loads_end.append(seg["load_avg_end"][0])
+                speeds += [
+                    seg[k]
+                    for k in ("reference_gflops_1thread", "reference_gflops_1thread_end")
+                    if seg.get(k)
+                ]
             walls.append(r["wall_s"] / 60)
     out = [f"- commit `{tag}`: {len(runs)} run segment(s)" for tag, runs in commits.items()]
     out.append("- machine: " + "; ".join(sorted(machines)))
@@ -443,6 +448,12 @@ def provenance_lines(groups) -> list[str]:
                 else ""
             )
             + (f", at segment ends {min(loads_end):.1f}–{max(loads_end):.1f}" if loads_end else "")
+        )
+    if speeds:
+        out.append(
+            f"- host speed at segment starts and ends (reference kernel, one thread; "
+            f"`benchmarks/reference.py`): {min(speeds):.0f}–{max(speeds):.0f} GFLOP/s, "
+            f"{len(speeds)} readings"
         )
     return out
 

@@ -168,31 +168,20 @@ def test_table_path_equals_dense_path_with_rollout_gradients(monkeypatch) -> Non
     assert not all(torch.allclose(g1, g2) for g1, g2 in zip(wrong[1], dense[1]))
 
 
-def _grader_discovery():  # noqa: ANN202
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "scripts" / "grader_discovery.py"
-    spec = importlib.util.spec_from_file_location("grader_discovery", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_graph_counts_split_edges_into_missing_and_extra() -> None:
-    mod = _grader_discovery()
+def test_graph_counts_split_edges_into_missing_and_extra(repo_module) -> None:  # noqa: ANN001
+    mod = repo_module("scripts/grader_discovery.py")
     true = np.array([[1, 0, 1], [1, 1, 1]], dtype=bool)  # N = 2 states, 1 action
     found = np.array([[1, 1, 0], [1, 1, 1]], dtype=bool)
     assert mod.graph_counts(found, true) == {"edges": 5, "missing": 1, "extra": 1,
                                              "max_parents": 2}  # fmt: skip
 
 
-def test_docs_grader_discovery_table_equals_its_record() -> None:
+def test_docs_grader_discovery_table_equals_its_record(repo_module) -> None:  # noqa: ANN001
     import json
 
     from fcdl_planner import report
 
-    mod = _grader_discovery()
+    mod = repo_module("scripts/grader_discovery.py")
     built = mod.markdown(json.loads(mod.RECORD.read_text()))
     doc = (mod.ROOT / "docs" / "results.md").read_text()
     assert report.current_section(doc, mod.SECTION) == built, (

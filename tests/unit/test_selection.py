@@ -3,7 +3,6 @@ Magnetic λ table in docs/results.md kept equal to what the committed records gi
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -45,20 +44,15 @@ def test_rejects_unpaired_or_single_seed_candidates() -> None:
         one_se_choice({0.1: {1: 1.0, 2: float("nan")}})
 
 
-def _select_lambda():  # noqa: ANN202
-    path = ROOT / "scripts" / "select_lambda.py"
-    spec = importlib.util.spec_from_file_location("select_lambda", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_check_default_passes_only_for_a_complete_sweep_choosing_the_default(capsys) -> None:  # noqa: ANN001
+def test_check_default_passes_only_for_a_complete_sweep_choosing_the_default(
+    capsys,  # noqa: ANN001
+    repo_module,  # noqa: ANN001
+) -> None:
     """``--check-default`` (the study's gate before Magnetic FCDL/NCD runs): 3 until every λ
     has the planned seeds, 3 while the choice differs from ENV_MODEL_DEFAULTS, else 0."""
     from fcdl_model.config import env_model_defaults
 
-    mod = _select_lambda()
+    mod = repo_module("scripts/select_lambda.py")
     default = float(env_model_defaults("magnetic", "fcdl")["reg_coef"])
     other = default * 10
 
@@ -77,8 +71,8 @@ def test_check_default_passes_only_for_a_complete_sweep_choosing_the_default(cap
     assert "set it first" in capsys.readouterr().err
 
 
-def test_docs_lambda_table_equals_the_records() -> None:
-    mod = _select_lambda()
+def test_docs_lambda_table_equals_the_records(repo_module) -> None:  # noqa: ANN001
+    mod = repo_module("scripts/select_lambda.py")
     built = mod.markdown(mod.load(ROOT / "results" / "magnetic" / "lambda"))
     doc = (ROOT / "docs" / "results.md").read_text()
     assert report.current_section(doc, mod.SECTION) == built, (
@@ -87,7 +81,11 @@ def test_docs_lambda_table_equals_the_records() -> None:
     )
 
 
-def test_an_interrupted_run_resumes_with_its_own_config(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+def test_an_interrupted_run_resumes_with_its_own_config(
+    tmp_path,  # noqa: ANN001
+    monkeypatch,  # noqa: ANN001
+    repo_module,  # noqa: ANN001
+) -> None:
     """A λ run cut off by a session's end continues: the resumed call carries the run's
     identity and ``--resume`` but none of the ``--set`` overrides (train_offline refuses
     those and takes them from the run's config.json)."""
@@ -96,7 +94,7 @@ def test_an_interrupted_run_resumes_with_its_own_config(tmp_path, monkeypatch) -
     from fcdl_model import train_offline
     from fcdl_model.config import ConfigError
 
-    mod = _select_lambda()
+    mod = repo_module("scripts/select_lambda.py")
     calls: list = []
     monkeypatch.setattr(train_offline, "run", lambda a, cfg: calls.append((a, cfg)) or {})
     args = argparse.Namespace(transitions=500, updates=4, id_batch=16, checkpoint_every=2)

@@ -10,7 +10,14 @@ import pytest
 import torch
 from fcdl_planner.config import ConfigError, load_config
 from fcdl_planner.mbrl import _env_seeds, train
-from fcdl_planner.records import build_record, export_record, load_records, record_path
+from fcdl_planner.records import (
+    build_record,
+    end_segment,
+    export_record,
+    load_records,
+    record_path,
+    start_segment,
+)
 
 torch.set_num_threads(1)
 
@@ -83,6 +90,7 @@ def test_record_of_a_finished_run(tmp_path: Path) -> None:
     assert rec["evals"][-1]["model"]["ood"]["test1"]["accuracy"] >= 0
     assert [s["step_from"] for s in rec["provenance"]] == [0, 50]
     assert [s["step_to"] for s in rec["provenance"]] == [50, 75]
+    assert not any(s.get("cut_off") for s in rec["provenance"])
     seg = rec["provenance"][-1]
     assert seg["versions"]["torch"].split("+")[0] == torch.__version__.split("+")[0]
     assert seg["machine"]["torch_threads"] == 1 and seg["machine"]["cores"] >= 1
@@ -96,3 +104,16 @@ def test_record_of_a_finished_run(tmp_path: Path) -> None:
     assert len(graphs[0][0]) == 11
     assert path.stat().st_size < 64_000
     assert load_records(tmp_path / "results") == [rec]
+
+
+def test_a_killed_segment_ends_at_the_checkpoint_resumed_from(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    start_segment(run, 0)  # a process killed at ~1,300 loop steps: no end_segment
+    start_segment(run, 1000)  # resumed from the 1,000-step checkpoint
+    start_segment(run, 2000)  # killed again, resumed from 2,000
+    end_segment(run, 2500)
+    segs = json.loads((run / "provenance.json").read_text())
+    assert [(s["step_from"], s["step_to"], s.get("cut_off", False)) for s in segs] == [
+        (0, 1000, True), (1000, 2000, True), (2000, 2500, False)
+    ]  # fmt: skip

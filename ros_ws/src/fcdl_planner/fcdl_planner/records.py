@@ -3,7 +3,8 @@
 A run directory (``runs/...``, not committed) holds weights, replay buffer and full logs. Its
 *record* is kilobytes: the resolved config, every provenance segment (commit, dirty flag,
 package versions, machine, threads, load and the host's speed by the reference kernel at its
-start and end; one segment per start or resume), wall and CPU time
+start and end; one segment per start or resume; a segment whose process was killed ends at
+the checkpoint the next one resumed from, marked ``cut_off``), wall and CPU time
 per loop phase, every evaluation record, per-episode training returns as columns and the final
 per-code graphs. Records live under ``results/<env>/<rule>/<method>/seed<k>/record.json``;
 the tables and figures of ``docs/results.md`` are built from them alone
@@ -98,6 +99,8 @@ def start_segment(run_dir: Path, step: int) -> None:
     segments = json.loads(path.read_text()) if path.exists() and step > 0 else []
     # a segment that started at or after the checkpoint resumed now left no kept work
     segments = [s for s in segments if s.get("step_from", 0) < step]
+    if segments and "step_to" not in segments[-1]:  # killed: its kept work ends here
+        segments[-1].update(step_to=int(step), cut_off=True)
     segments.append(
         {
             "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "ros_ws" / "src" / "fcdl_model") not in sys.path:
     sys.path.insert(0, str(ROOT / "ros_ws" / "src" / "fcdl_model"))
 
-from fcdl_model.runtime import reference_gflops as kernel_gflops  # noqa: E402
+from fcdl_model.runtime import reference_gflops  # noqa: E402
 
 
 def per_core_gflops(reps: int = 40) -> dict[int, float]:
@@ -43,7 +43,7 @@ def per_core_gflops(reps: int = 40) -> dict[int, float]:
     try:
         for core in cores:
             os.sched_setaffinity(0, {core})
-            out[core] = round(kernel_gflops(1, reps), 2)
+            out[core] = round(reference_gflops(1, reps), 2)
     finally:
         os.sched_setaffinity(0, cores)
     return out
@@ -55,8 +55,8 @@ def reference() -> dict[str, Any]:
 
     return {
         "kernel": "bmm float32 [10, 256, 128] @ [10, 128, 128]",
-        "gflops_1thread": round(kernel_gflops(1), 2),
-        "gflops_2threads": round(kernel_gflops(2), 2),
+        "gflops_1thread": round(reference_gflops(1), 2),
+        "gflops_2threads": round(reference_gflops(2), 2),
         "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "cores": os.cpu_count(),
         "platform": platform.platform(),

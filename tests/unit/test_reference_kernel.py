@@ -1,11 +1,8 @@
-"""benchmarks/reference.py: the per-core reading of the reference kernel."""
+"""benchmarks/reference.py: the per-core reading of the reference kernel (Linux, as the rest)."""
 
 import os
 
-import pytest
 
-
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
 def test_per_core_reading_covers_every_allowed_core_and_restores_the_affinity(
     repo_module,  # noqa: ANN001
 ) -> None:

@@ -164,6 +164,7 @@ class Graph:
     def __init__(self, env: dict[str, str], log_dir: Path) -> None:
         self.env, self.log_dir = env, log_dir
         self.procs: dict[str, subprocess.Popen] = {}
+        self._nodes: set[str] = set()  # keys of our node executables (they dump on SIGUSR1)
         self._files: dict[str, object] = {}
 
     def start(self, key: str, params: dict[str, object] | None = None,
@@ -176,6 +177,8 @@ class Graph:
             stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True,
         )  # fmt: skip
         self.procs[key] = proc
+        if cmd is None:
+            self._nodes.add(key)
         return proc
 
     def log(self, key: str) -> str:
@@ -225,6 +228,13 @@ class Graph:
             f.close()
 
     def dump(self) -> str:
+        """Each log's tail, after asking every live node for its threads' stacks (SIGUSR1)."""
+        live = [p for k, p in self.procs.items() if k in self._nodes and p.poll() is None]
+        for proc in live:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGUSR1)
+        if live:
+            time.sleep(1.0)
         return "\n".join(f"===== {k}\n{self.log(k)[-3000:]}" for k in self.procs)
 
 

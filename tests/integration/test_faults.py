@@ -3,7 +3,8 @@ leaves a bag that ``reindex`` recovers and both ``mcap`` and ``rosbags`` read, h
 the last ~1 s of what a reference recorder got; a recorder stopped mid-run (two SIGINTs 20 ms
 apart) exits 0 with a finished bag and the loop keeps going; a 500-request flood is answered
 in full; an oversize request is refused and its memory given back; overflowing states are
-refused; fatal mismatches stop the node with exit 2 naming the parameter."""
+refused; fatal mismatches stop the node with exit 2 naming the parameter; SIGUSR1 makes a node
+print its threads' stacks and go on."""
 
 from __future__ import annotations
 
@@ -31,6 +32,17 @@ def _rosbags_count(bag: Path) -> int:
 
     with Reader(bag) as reader:
         return sum(1 for _ in reader.messages())
+
+
+def _both_heard(*bags: list, slack_ns: int) -> dict[str, int]:
+    """Per topic, ``slack_ns`` after the time by which every one of ``bags`` had heard it (the
+    latest of their first receive times); a topic one of them never heard is left out."""
+    firsts: list[dict[str, int]] = [{} for _ in bags]
+    for first, bag in zip(firsts, bags):
+        for m in bag:
+            first[m.topic] = min(first.get(m.topic, m.log_time), m.log_time)
+    common = set.intersection(*(set(f) for f in firsts))
+    return {t: max(f[t] for f in firsts) + slack_ns for t in common}
 
 
 def _rss_kb(pid: int) -> int:
@@ -77,6 +89,9 @@ def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp
     assert graph.stop("recorder#ref") == 0, graph.log("recorder#ref")
 
     reference = list(iter_raw(ref))
+    # publish_time is the writer's send time (DDS source timestamp), log_time the receipt
+    assert all(m.publish_time <= m.log_time for m in reference)
+    assert sum(m.publish_time < m.log_time for m in reference) > len(reference) // 2
     actions_after = [m for m in reference if m.topic == "/action" and m.log_time > stop_ns]
     assert len(actions_after) > 25, "actions did not keep flowing after the recorder stopped"
     assert is_finished(mcap_file(stopped)) and _rosbags_count(stopped) > 0
@@ -89,16 +104,21 @@ def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp
     assert in_file > 50
     recovered = reindex(killed)
     assert [r.messages for r in recovered] == [in_file]
-    got = {_key(m) for m in iter_raw(killed)}
-    assert len(got) == in_file == _rosbags_count(killed)
+    in_killed = list(iter_raw(killed))
+    kept = {_key(m) for m in in_killed}
+    assert len(kept) == in_file == _rosbags_count(killed)
     # /diagnostics flow from each process's start, before discovery has matched every
     # recorder (a recorder even hears its own): which of them a recorder holds depends on
-    # discovery, not on flushing, so the comparison with the reference leaves them out
-    got = {k for k in got if k[0] != "/diagnostics"}
+    # discovery, not on flushing, so the comparison with the reference leaves them out; on
+    # the other topics it starts, per topic, once both recorders heard it (discovery matches
+    # each topic at its own time: one recorder may hear /lcg 0.4 s before the other)
     reference = [m for m in reference if m.topic != "/diagnostics"]
-    ref_keys = {_key(m) for m in reference}
-    assert got <= ref_keys  # nothing invented
-    lost = [m for m in reference if m.log_time <= kill_ns and _key(m) not in got]
+    in_killed = [m for m in in_killed if m.topic != "/diagnostics"]
+    both = _both_heard(reference, in_killed, slack_ns=int(SLACK_S * 1e9))
+    got = {_key(m) for m in in_killed if m.log_time >= both.get(m.topic, kill_ns)}
+    assert got <= {_key(m) for m in reference}  # nothing invented
+    lost = [m for m in reference if both.get(m.topic, kill_ns) <= m.log_time <= kill_ns
+            and _key(m) not in kept]  # fmt: skip
     oldest_lost_age = max((kill_ns - m.log_time for m in lost), default=0) / 1e9
     print(f"killed bag: {in_file} of {len(reference)} reference messages; {len(lost)} received "
           f"before the kill lost, the oldest {oldest_lost_age:.2f} s before it")  # fmt: skip
@@ -217,3 +237,15 @@ def test_planner_over_the_model_limit_is_fatal(graph: Graph, tiny_checkpoint: Pa
         pytest.fail("cem_node retried a refused request instead of failing\n" + graph.dump())
     log = graph.log("cem_node")
     assert "parameter 'num_candidates'" in log and "exceeds the limit of 64" in log, log
+
+
+def test_sigusr1_prints_every_threads_stack_and_the_node_goes_on(graph: Graph) -> None:
+    """A node asked with SIGUSR1 (what the graph's failure dump sends) writes its threads'
+    Python stacks to its log and keeps running; SIGINT still ends it with 0."""
+    proc = graph.start("model_node")
+    graph.wait_log("model_node", r"waiting for /env_spec", timeout=60)
+    proc.send_signal(signal.SIGUSR1)
+    graph.wait_log("model_node", r"(?s)Current thread.*in run_node", timeout=10)
+    time.sleep(0.5)
+    assert proc.poll() is None
+    assert graph.stop("model_node") == 0, graph.log("model_node")

@@ -125,7 +125,9 @@ class RecorderNode(Node):
             f"recording {p['topics']} to {self.path} (flushed every {self.flush_period:g} s)"
         )
 
-    def _on_message(self, topic: str, data: bytes, info: dict | None = None) -> None:
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        """One message: ``info`` is rclpy's message info (``info`` has no default, so rclpy
+        passes it: a callback it can call with the message alone gets none)."""
         received = time.time_ns()
         sent = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
         self.writer.write(topic, data, log_time_ns=received, publish_time_ns=sent or received)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import signal
 import sys
 import time
@@ -141,6 +142,8 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     ``fatal`` attribute to a :class:`FatalError` (the loop then ends with exit code 2). The
     loop ends when the node sets ``finished``; a node method ``tick()`` is called after every
     ``spin_once``."""
+    # ``kill -USR1 <pid>`` prints every thread's Python stack to stderr (a stuck node says where)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args if args is not None else sys.argv)
     # rclpy's default signal handlers (SIGINT and SIGTERM) shut the context down; the loop
     # below then ends through ExternalShutdownException or rclpy.ok() turning false.

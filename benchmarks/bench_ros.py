@@ -33,6 +33,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -44,6 +45,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 for pkg in ("fcdl_sim", "fcdl_model", "fcdl_planner"):
     sys.path.insert(0, str(ROOT / "ros_ws" / "src" / pkg))
 
+TARGET_HZ = 30.0  # issue 17: closed loop over ROS with the default FCDL
 TINY = {"feature_dim": 16, "head_dims": [16, 16], "vq_encode_dims": [32], "code_dim": 8,
         "codebook_size": 8, "vq_decode_dims": [16]}  # fmt: skip
 
@@ -136,6 +138,32 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+# the exit lines of cem_node and model_node (their ``close``): where a closed-loop step goes
+_CEM_EXIT = re.compile(r"\[cem_node\] published (\d+) actions; ([\d.]+) ms per plan, (\d+) "
+                       r"/rollout calls, ([\d.]+) ms per call")  # fmt: skip
+_MODEL_EXIT = re.compile(r"\[model_node\] served .*?\(([\d.]+) ms per /rollout in the callback"
+                         r"(?:, (\d+)/(\d+) rows from the memo)?")  # fmt: skip
+
+
+def exit_breakdown(cem_log: str, model_log: str) -> dict:
+    """Per plan and per ``/rollout`` call, from the last exit lines of the two nodes' logs:
+    plan time in cem_node, the call's round trip there, the time inside model_node's
+    callback, and the rows the roll-out memo supplied. Empty where a line is missing."""
+    out: dict = {}
+    cem = _CEM_EXIT.findall(cem_log)
+    if cem:
+        plans, plan_ms, calls, call_ms = cem[-1]
+        out.update(plans=int(plans), plan_ms=float(plan_ms), rollout_calls=int(calls),
+                   rollout_round_trip_ms=float(call_ms))  # fmt: skip
+    model = _MODEL_EXIT.findall(model_log)
+    if model:
+        callback_ms, hits, rows = model[-1]
+        out["rollout_callback_ms"] = float(callback_ms)
+        if rows:
+            out["memo_rows"] = {"reused": int(hits), "needed": int(rows)}
+    return out
+
+
 def graph_rate(g, sim, mcap: Path, episodes: int, cpu0: dict | None = None) -> dict:  # noqa: ANN001
     """Wait for the simulator, stop the graph, and read the loop's rate from the bag.
 
@@ -155,8 +183,9 @@ def graph_rate(g, sim, mcap: Path, episodes: int, cpu0: dict | None = None) -> d
     steps = len(states) - episodes  # transitions (reset states are not steps)
     dt = states[-1][0] - states[0][0]
     recorded = sorted({t for t, _ in iter_decoded(mcap)})
+    breakdown = exit_breakdown(g.log_text("cem_node"), g.log_text("model_node"))
     out = {"steps": steps, "seconds": round(dt, 3), "hz": round(steps / dt, 2),
-           "recorded_topics": recorded, "states": states}  # fmt: skip
+           "recorded_topics": recorded, "states": states, "breakdown": breakdown}  # fmt: skip
     if cpu:
         out["cpu_ms_per_step"] = {n: round(1e3 * c / steps, 3) for n, c in cpu.items()}
         out["cpu_ms_per_step"]["total"] = round(1e3 * sum(cpu.values()) / steps, 3)
@@ -427,9 +456,9 @@ def main(argv: list[str] | None = None) -> int:
             name: rollout_latency(tmp / f"{name}.pt", args.calls, tmp, env, memo)
             for name in ("fcdl_default", "fcdl_tiny")
         }
-    results["target_hz"] = 20.0
-    results["meets_target"] = {  # issue 17: >= 30 Hz over ROS with the default FCDL
-        k: v["ros"]["hz"] >= 30.0 for k, v in results["closed_loop"].items()
+    results["target_hz"] = TARGET_HZ
+    results["meets_target"] = {
+        k: v["ros"]["hz"] >= TARGET_HZ for k, v in results["closed_loop"].items()
     }
     return _write(results, args, load0, ref_before, std_topics=std)
 

@@ -57,6 +57,16 @@ def test_all_nodes_exit_cleanly(run) -> None:
     ]
 
 
+def test_exit_lines_give_the_node_graph_benchmark_its_breakdown(run, repo_module, summary):
+    """benchmarks/bench_ros.py reads where a step goes from the two nodes' exit lines."""
+    bench = repo_module("benchmarks/bench_ros.py")
+    b = bench.exit_breakdown(run["logs"]["cem_node"], run["logs"]["model_node"])
+    assert b["plans"] == len(summary["actions"]) > 0
+    assert b["rollout_calls"] == 5 * b["plans"]  # default CEM: 5 iterations, one call each
+    assert b["rollout_callback_ms"] > 0 and b["plan_ms"] > 0
+    assert 0 <= b["memo_rows"]["reused"] <= b["memo_rows"]["needed"]
+
+
 def _summary(path: Path) -> dict:
     """Decode the MCAP in a fresh interpreter and prove rclpy was never imported there."""
     code = (

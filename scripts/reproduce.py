@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     curves = args.curves or (Path(args.out).parent / "results" / png if args.out else None)
     if curves:
         drawn = report.plot_learning_curves(recs, args.steps, Path(curves))
-        print(f"[reproduce] learning curves: {drawn}")
+        print(f"[reproduce] learning curves: {drawn or 'none (no run at this budget)'}")
     if args.out:
         out = Path(args.out)
         doc = out.read_text() if out.exists() else ""

@@ -55,6 +55,33 @@ def _record(seed: int, returns: list[float], ood: list[float]) -> dict:
     }  # fmt: skip
 
 
+def test_tables_come_in_the_papers_order_of_rules() -> None:
+    """Full-fork before full-chain (the paper's order), not alphabetical."""
+    fork = _record(1, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3])
+    chain = dict(_record(1, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3]), rule="full_chain")
+    md = report.study_markdown([chain, fork], 3000)
+    heads = [line for line in md.splitlines() if line.startswith("#### Table 1")]
+    assert [h.split(", ")[1] for h in heads] == ["full_fork", "full_chain"] * 2
+
+
+def test_learning_curves_draw_each_rule_and_magnetic_and_nothing_without_runs(tmp_path) -> None:
+    fork = _record(1, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3])
+    chain = dict(_record(1, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3]), rule="full_chain")
+    mag = dict(_record(1, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3]), env="magnetic", rule="magnetic")
+    for ev in mag["evals"]:
+        ev["downstream"] = {"test": ev["downstream"]["test1"]}
+    rows = report._curve_rows([mag, chain, fork], 3000)
+    assert [(rule, [key for key, _, _ in panels]) for _, rule, panels in rows] == [
+        ("full_fork", ["test1/return", "ood/test1/accuracy"]),
+        ("full_chain", ["test1/return", "ood/test1/accuracy"]),
+        ("magnetic", ["test/return"]),
+    ]
+    png = report.plot_learning_curves([mag], 3000, tmp_path / "c.png")
+    assert png is not None and png.stat().st_size > 0
+    assert report.plot_learning_curves([mag], 5000, tmp_path / "none.png") is None
+    assert not (tmp_path / "none.png").exists()
+
+
 def test_run_summary_last_and_mean_of_last_three() -> None:
     rec = _record(1, [1.0, 2.0, 3.0, 5.0], [0.1, 0.2, 0.3, 0.6])
     last = report.run_summary(rec, "last")

@@ -196,6 +196,12 @@ def group(
     return out
 
 
+def _rules(groups: Mapping[tuple[str, str], list]) -> list[str]:
+    """The Chemical rules present in ``groups``, in the paper's order (full-fork first)."""
+    order = {rule: i for i, rule in enumerate(PAPER_REWARD)}
+    return sorted({r for r, _ in groups}, key=lambda r: (order.get(r, len(order)), r))
+
+
 def _methods(groups: Mapping[tuple[str, str], list], rule: str) -> list[str]:
     present = {m for r, m in groups if r == rule}
 
@@ -501,7 +507,7 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
         lines.append("No finished run at this budget yet.")
         return "\n".join(lines) + "\n"
     for how, title in SUMMARIES.items():
-        for rule in sorted({r for r, _ in groups}):
+        for rule in _rules(groups):
             lines += [f"#### Table 1 — downstream reward, {rule}, {title}", ""]
             lines += results_table(groups, rule, how, "reward") + [""]
             lines += [f"#### Table 2 — prediction accuracy (%), {rule}, {title}", ""]
@@ -517,7 +523,7 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
                 ]
         if magnetic:
             lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
-    for rule in sorted({r for r, _ in groups}):
+    for rule in _rules(groups):
         reach = reach_table(groups, rule)
         if reach:
             lines += [
@@ -540,20 +546,40 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
 
 
 # ---------------------------------------------------------------------------------- curves
-def plot_learning_curves(records: Sequence[Mapping[str, Any]], budget: int, path: Path) -> Path:
-    """Test n = 2 reward and OOD n = 2 accuracy against loop step, mean and 95 % CI band per
-    method, one row per rule."""
+def _curve_rows(records: Sequence[Mapping[str, Any]], budget: int) -> list[tuple]:
+    """``(groups, rule, [(eval key, title, scale), ...])`` per row of the curves figure:
+    test n = 2 reward and OOD n = 2 accuracy per Chemical rule, the test reward on Magnetic."""
+    chem, mag = group(records, budget), group(records, budget, "magnetic")
+    rows = [
+        (chem, rule, [("test1/return", f"{rule}: test n=2 reward", 1.0),
+                      ("ood/test1/accuracy", f"{rule}: OOD n=2 accuracy (%)", 100.0)])
+        for rule in _rules(chem)
+    ]  # fmt: skip
+    if mag:
+        rows.append((mag, "magnetic", [("test/return", "magnetic: test reward", 1.0)]))
+    return rows
+
+
+def plot_learning_curves(
+    records: Sequence[Mapping[str, Any]], budget: int, path: Path
+) -> Path | None:
+    """Mean and 95 % CI band per method against loop step: test n = 2 reward and OOD n = 2
+    accuracy, one row per Chemical rule, and Magnetic's test reward. None (nothing drawn)
+    when no run has this budget."""
+    rows = _curve_rows(records, budget)
+    if not rows:
+        return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = group(records, budget)
-    rules = sorted({r for r, _ in groups}) or ["full_fork"]
-    fig, axes = plt.subplots(len(rules), 2, figsize=(11, 3.6 * len(rules)), squeeze=False)
-    for i, rule in enumerate(rules):
+    fig, axes = plt.subplots(len(rows), 2, figsize=(11, 3.6 * len(rows)), squeeze=False)
+    for i, (groups, rule, panels) in enumerate(rows):
         for m in _methods(groups, rule):
-            for j, key in enumerate(("test1/return", "ood/test1/accuracy")):
+            seeds = len(groups[(rule, m)])
+            label = f"{m} ({seeds} seed{'s' if seeds > 1 else ''})"
+            for j, (key, _, k) in enumerate(panels):
                 series: dict[int, list[float]] = {}
                 for r in groups[(rule, m)]:
                     for e in r["evals"]:
@@ -562,17 +588,15 @@ def plot_learning_curves(records: Sequence[Mapping[str, Any]], budget: int, path
                             series.setdefault(e["step"], []).append(v)
                 xs = sorted(series)
                 st = [summarize(series[x]) for x in xs]
-                k = 100.0 if j else 1.0
-                mean = [k * s.mean for s in st]
-                seeds = len(groups[(rule, m)])
-                label = f"{m} ({seeds} seed{'s' if seeds > 1 else ''})"
-                (line,) = axes[i, j].plot(xs, mean, marker=".", label=label)
+                (line,) = axes[i, j].plot(xs, [k * s.mean for s in st], marker=".", label=label)
                 lo = [k * (s.lo if s.n > 1 else s.mean) for s in st]
                 hi = [k * (s.hi if s.n > 1 else s.mean) for s in st]
                 axes[i, j].fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15)
-        axes[i, 0].set_title(f"{rule}: test n=2 reward")
-        axes[i, 1].set_title(f"{rule}: OOD n=2 accuracy (%)")
-        for ax in axes[i]:
+        for j, ax in enumerate(axes[i]):
+            if j >= len(panels):
+                ax.set_axis_off()
+                continue
+            ax.set_title(panels[j][1])
             ax.set_xlabel("loop step")
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosgraph import Graph, InTestNode
+from rosgraph import UDP_ONLY, Graph, InTestNode
 
 pytestmark = pytest.mark.ros
 
@@ -57,6 +57,7 @@ def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp
     from fcdl_sim.ros.mcap_io import iter_raw, mcap_file
     from mcap.records import Message
 
+    graph.env.update(UDP_ONLY)  # SIGKILLs a reader: rosgraph.UDP_ONLY says why
     ref, killed, stopped = (tmp_path / n for n in ("ref", "killed", "stopped"))
     for key, out in (("recorder#ref", ref), ("recorder#killed", killed),
                      ("recorder#stopped", stopped)):  # fmt: skip

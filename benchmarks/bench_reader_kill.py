@@ -1,6 +1,6 @@
 """Does SIGKILLing a reader stall its writer? The probe behind docs/ros.md, "Faults".
 
-``python benchmarks/bench_reader_kill.py [--kills 20] [--mid-buffer] [--udp-only]`` (sourced env)
+``python benchmarks/bench_reader_kill.py [--kills 25] [--mid-buffer] [--udp-only]`` (sourced env)
 runs three processes on a private ROS_DOMAIN_ID:
 
 * a *writer* node publishing a 200 kB ``std_msgs/String`` on ``/big`` every 20 ms and serving
@@ -145,7 +145,7 @@ def kill_reader(env: dict[str, str], tmp: Path, receive_fn: str | None, i: int) 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--role", choices=["writer", "client", "reader"], help=argparse.SUPPRESS)
-    ap.add_argument("--kills", type=int, default=20)
+    ap.add_argument("--kills", type=int, default=25)
     ap.add_argument(
         "--mid-buffer", action="store_true", help="kill via gdb just after a SHM receive"
     )

@@ -13,7 +13,7 @@ runs three processes on a private ROS_DOMAIN_ID:
   is when Fast DDS 2.14's recovery of the dead port can loop (eProsima/Fast-DDS#6485); with
   ``--udp-only`` gdb stops it after a UDP receive instead (the same debugger cost, no SHM).
 
-``--udp-only`` runs all of them with ``rosgraph.UDP_ONLY``'s settings (subnet discovery,
+``--udp-only`` runs all of them with ``fcdl_sim.ros.transport.UDP_ONLY_ENV`` (subnet discovery,
 localhost as static peer, UDPv4 only: no shared memory). Writes
 ``benchmarks/results/reader_kill[_mid_buffer][_udp].json``: the kills done, the worst answer
 latency, how many calls went unanswered for 5 s, the longest time without an answer, and
@@ -39,11 +39,6 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 UNANSWERED_S = 5.0
-UDP_ONLY = {
-    "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-    "ROS_STATIC_PEERS": "127.0.0.1",
-    "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
-}
 # gdb: when the transport's receive has returned a message, SIGKILL the reader (it dies
 # mid-message: for shared memory, with the buffer still marked as being processed)
 GDB_SCRIPT = """
@@ -149,7 +144,7 @@ def main() -> int:
     ap.add_argument(
         "--mid-buffer", action="store_true", help="kill via gdb just after a SHM receive"
     )
-    ap.add_argument("--udp-only", action="store_true", help="no shared memory (rosgraph.UDP_ONLY)")
+    ap.add_argument("--udp-only", action="store_true", help="no shared memory (UDP_ONLY_ENV)")
     ap.add_argument(
         "--settle", type=float, default=15.0, help="s to watch the writer after the last kill"
     )
@@ -164,7 +159,9 @@ def main() -> int:
     env = {**os.environ, "ROS_DOMAIN_ID": str(args.domain_id), "PYTHONUNBUFFERED": "1"}
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.udp_only:
-        env.update(UDP_ONLY)
+        from fcdl_sim.ros.transport import UDP_ONLY_ENV
+
+        env.update(UDP_ONLY_ENV)
     from fcdl_model.runtime import reference_gflops
 
     gflops_start, load_start = reference_gflops(1), os.getloadavg()[0]

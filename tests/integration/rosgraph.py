@@ -56,19 +56,6 @@ def ros_environment(log_dir: Path) -> Iterator[dict[str, str]]:
         yield env
 
 
-# Fast DDS 2.14.5 over shared memory: when a reader dies mid-buffer (SIGKILL), the writer's
-# recovery of that reader's port can loop forever on the publishing thread
-# (eProsima/Fast-DDS#6485, fix not released) -- the suspected cause of the one stall seen in CI.
-# With LOCALHOST discovery rmw_fastrtps always adds that transport, so a test that SIGKILLs a
-# reader runs over UDPv4 only: subnet discovery with localhost as a static peer (works without
-# multicast) and no shared memory. docs/ros.md, "Faults".
-UDP_ONLY = {
-    "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-    "ROS_STATIC_PEERS": "127.0.0.1",
-    "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
-}
-
-
 def wait_for(pred: Callable[[], bool], timeout: float, what: str, poll: float = 0.05) -> None:
     """Poll ``pred`` until it holds; fail the test naming ``what`` after ``timeout`` s."""
     deadline = time.monotonic() + timeout

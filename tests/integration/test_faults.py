@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosgraph import UDP_ONLY, Graph, InTestNode
+from rosgraph import Graph, InTestNode
 
 pytestmark = pytest.mark.ros
 
@@ -55,9 +55,10 @@ def _rss_kb(pid: int) -> int:
 def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp_path: Path):
     from fcdl_sim.ros.bag import is_finished, read_records, reindex
     from fcdl_sim.ros.mcap_io import iter_raw, mcap_file
+    from fcdl_sim.ros.transport import UDP_ONLY_ENV
     from mcap.records import Message
 
-    graph.env.update(UDP_ONLY)  # SIGKILLs a reader: rosgraph.UDP_ONLY says why
+    graph.env.update(UDP_ONLY_ENV)  # SIGKILLs a reader: fcdl_sim.ros.transport says why
     ref, killed, stopped = (tmp_path / n for n in ("ref", "killed", "stopped"))
     for key, out in (("recorder#ref", ref), ("recorder#killed", killed),
                      ("recorder#stopped", stopped)):  # fmt: skip
@@ -250,3 +251,23 @@ def test_sigusr1_prints_every_threads_stack_and_the_node_goes_on(graph: Graph) -
     time.sleep(0.5)
     assert proc.poll() is None
     assert graph.stop("model_node") == 0, graph.log("model_node")
+
+
+def _shm_segments(pid: int) -> int:
+    """How many Fast DDS shared-memory segments the process maps."""
+    return sum("/dev/shm/fastrtps_" in line for line in Path(f"/proc/{pid}/maps").open())
+
+
+def test_udp_only_env_maps_no_shared_memory(graph: Graph) -> None:
+    """fcdl_sim.ros.transport.UDP_ONLY_ENV (the reader-killing tests' setting) keeps Fast DDS
+    off shared memory, which the default LOCALHOST discovery range always adds."""
+    from fcdl_sim.ros.transport import UDP_ONLY_ENV
+
+    default = graph.start("model_node#default")
+    graph.wait_log("model_node#default", r"waiting for /env_spec", timeout=60)
+    assert _shm_segments(default.pid) > 0  # the default maps it: the check below can fail
+    graph.env.update(UDP_ONLY_ENV)
+    udp = graph.start("model_node#udp")
+    graph.wait_log("model_node#udp", r"waiting for /env_spec", timeout=60)
+    assert _shm_segments(udp.pid) == 0
+    assert graph.stop("model_node#udp") == 0 and graph.stop("model_node#default") == 0

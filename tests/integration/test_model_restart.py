@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from rosgraph import UDP_ONLY, Graph, load_model
+from rosgraph import Graph, load_model
 
 pytestmark = pytest.mark.ros
 
@@ -23,8 +23,9 @@ def test_cem_recovers_after_model_restart(graph: Graph, tiny_checkpoint: Path) -
     from fcdl_planner.cem import CEMConfig
     from fcdl_planner.cem_node import run_in_process
     from fcdl_sim.ros.sim_core import SimConfig
+    from fcdl_sim.ros.transport import UDP_ONLY_ENV
 
-    graph.env.update(UDP_ONLY)  # SIGKILLs a reader: rosgraph.UDP_ONLY says why
+    graph.env.update(UDP_ONLY_ENV)  # SIGKILLs a reader: fcdl_sim.ros.transport says why
     model_params = {"checkpoint": str(tiny_checkpoint)}
     graph.start("model_node", model_params)
     cem = graph.start("cem_node", {"seed": 2, "min_subscribers": 2, "service_timeout": 1.0,

@@ -37,8 +37,10 @@ def test_run_topics_nodes_and_rate(graph: Graph, ros_env: dict) -> None:
     from fcdl_sim.ros import qos as fq
     from fcdl_sim.ros.convert import action_to_msg
 
+    # two /state readers below (the probe and `ros2 topic hz`): the first /state (volatile) waits
+    # for both, else the one matched second may miss it and the probe never answers a state
     graph.start("sim#ros2", cmd=[str(ROS2), "run", "fcdl_sim", "sim_node", "--ros-args",
-                                 "-p", "rule:=full_fork"])  # fmt: skip
+                                 "-p", "rule:=full_fork", "-p", "min_subscribers:=2"])  # fmt: skip
     graph.wait_log("sim#ros2", r"rule=full_fork task=train", 60)
     listed = _ros2(ros_env, "topic", "list", "-t")
     assert listed.returncode == 0, listed.stderr

@@ -30,9 +30,10 @@ def test_cem_recovers_after_model_restart(graph: Graph, tiny_checkpoint: Path) -
     graph.start("model_node", model_params)
     cem = graph.start("cem_node", {"seed": 2, "min_subscribers": 2, "service_timeout": 1.0,
                                    "wait_log_period": 0.5})  # fmt: skip
-    sim = graph.start("sim_node", {**SIM, "max_episodes": 2, "min_subscribers": 2})
+    sim = graph.start("sim_node", {**SIM, "max_episodes": 3, "min_subscribers": 2})
     graph.wait_log("sim_node", r"episode 0 return", timeout=90)
-    time.sleep(0.4)  # inside episode 1
+    # killed now: an episode can take under 0.4 s on idle cores, so the kill lands in episode 1
+    # or 2, and episode 2 still needs the model either way
     assert graph.stop("model_node", sig=signal.SIGKILL) == -signal.SIGKILL
     graph.wait_log("cem_node", r"waiting for the /rollout service|failed: /rollout", timeout=30)
     assert sim.poll() is None and cem.poll() is None
@@ -50,6 +51,6 @@ def test_cem_recovers_after_model_restart(graph: Graph, tiny_checkpoint: Path) -
 
     torch.set_num_threads(1)
     expected = run_in_process(SimConfig(**SIM), load_model(tiny_checkpoint),
-                              CEMConfig(dedup=False), seed=2, episodes=2)  # fmt: skip
+                              CEMConfig(dedup=False), seed=2, episodes=3)  # fmt: skip
     logged = re.search(r"returns \[([^\]]*)\]", graph.log("sim_node")).group(1)
     assert [float(x) for x in logged.split(",")] == pytest.approx(expected, abs=1e-4)

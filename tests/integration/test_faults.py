@@ -68,7 +68,8 @@ def test_recorder_kill_and_stop_mid_run(graph: Graph, tiny_checkpoint: Path, tmp
     graph.start("model_node", {"checkpoint": str(tiny_checkpoint)})
     # every reader (sim, model, 3 recorders) must be there before the first action ...
     cem = graph.start("cem_node", {"min_subscribers": 5, "num_iters": 2})
-    sim = graph.start("sim_node", {"max_episodes": 8, "min_subscribers": 5, "seed": 4})
+    # 20 episodes: on idle cores 8 took ~2 s, less than the kill and stop below need
+    sim = graph.start("sim_node", {"max_episodes": 20, "min_subscribers": 5, "seed": 4})
     graph.wait_log("sim_node", r"episode 0 return", timeout=90)
     time.sleep(1.5)
     kill_ns = time.time_ns()

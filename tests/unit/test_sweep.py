@@ -23,6 +23,7 @@ from fcdl_planner.sweep import (
     covered,
     deferral,
     execute,
+    expected_wall_s,
     record_covers,
     record_numbers,
     take_lock,
@@ -132,6 +133,33 @@ def test_a_run_is_not_started_when_its_methods_records_say_it_ends_after_the_dea
     out = execute([job], "local", records=records, deadline=time.time() + 30.0)
     assert out[0].status == "skipped" and "not started" in out[0].message
     assert not (tmp_path / "run" / "config.yaml").exists()
+
+
+def test_deferral_scales_records_by_host_speed_and_lets_a_variant_use_its_base(
+    tmp_path: Path,
+) -> None:
+    cfg = load_config(None, TINY)  # 50 loop steps
+    records = tmp_path / "records"
+    done = {"env": "chemical", "rule": "full_fork", "method": "fcdl", "seed": 1}
+    # 2 s per loop step on a host that read 40 and 60 GFLOP/s (mean 50) over its segment
+    seg = {"reference_gflops_1thread": 40.0, "reference_gflops_1thread_end": 60.0}
+    write_record({**done, "wall_s": 100.0, "finished_step": 50, "provenance": [seg]}, records)
+    job = ("fcdl s2", cfg, tmp_path / "run", "fcdl")
+    assert expected_wall_s(job, records) == pytest.approx(100.0)  # no reading now: as recorded
+    assert expected_wall_s(job, records, host_gflops=100.0) == pytest.approx(50.0)
+    assert expected_wall_s(job, records, host_gflops=25.0) == pytest.approx(200.0)
+    # 110 s with the margin on a host as fast as the record's; 55 s on one twice as fast
+    assert deferral(job, records, deadline=100.0, unknown_s=0.0, now=0.0, host_gflops=50.0)
+    assert deferral(job, records, 100.0, 0.0, now=0.0, host_gflops=100.0) is None
+    # a record without readings is taken as it is, whatever the host reads now
+    write_record({**done, "seed": 2, "wall_s": 100.0, "finished_step": 50}, records)
+    assert expected_wall_s(job, records, host_gflops=100.0) == pytest.approx(100.0)  # median
+    # fcdl_free has no record: its base method's pace; ncd_free none at all
+    free = ("fcdl_free s1", cfg, tmp_path / "free", "fcdl_free")
+    assert expected_wall_s(free, records) == pytest.approx(100.0)
+    assert expected_wall_s(("ncd_free s1", cfg, tmp_path / "n", "ncd_free"), records) is None
+    write_record({**done, "method": "fcdl_free", "wall_s": 10.0, "finished_step": 50}, records)
+    assert expected_wall_s(free, records) == pytest.approx(10.0)  # its own, once it has one
 
 
 def test_local_sweep_files_records_skips_them_and_reports_a_bad_run_once(tmp_path: Path) -> None:

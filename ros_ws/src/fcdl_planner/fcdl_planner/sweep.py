@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import DEFAULTS
-from .records import build_record, load_records, record_path, write_record
+from .records import build_record, host_speed, load_records, record_path, write_record
 
 Job = tuple[str, dict[str, Any], Path, str]
 LOG_FILE = "run.log"
@@ -317,11 +317,30 @@ def covered(job: Job, records: Path | None) -> Path | None:
         return None
 
 
-def expected_wall_s(job: Job, records: Path | None) -> float | None:
-    """Wall seconds ``job`` still needs: the committed records' wall time per loop step of its
-    method (its rule's records, else any of its env's) times the loop steps left (a started
-    run continues from its last checkpoint). None: no record of the method to go by.
+def record_host_gflops(rec: Mapping[str, Any]) -> float | None:
+    """The mean reference-kernel reading (one thread, GFLOP/s) over a record's run segments,
+    taken at each segment's start and end (:func:`fcdl_planner.records.host_speed`); None for a
+    record from before the readings were taken."""
+    keys = ("reference_gflops_1thread", "reference_gflops_1thread_end")
+    vals = [
+        float(seg[k])
+        for seg in rec.get("provenance") or []
+        for k in keys
+        if isinstance(seg.get(k), (int, float)) and seg[k] > 0
+    ]
+    return sum(vals) / len(vals) if vals else None
 
+
+def expected_wall_s(
+    job: Job, records: Path | None, host_gflops: float | None = None
+) -> float | None:
+    """Wall seconds ``job`` still needs: the committed records' wall time per loop step of its
+    method (its rule's records, else any of its env's; a variant such as ``fcdl_free`` with no
+    record of its own goes by its base method's) times the loop steps left (a started run
+    continues from its last checkpoint). None: no record of the method to go by.
+
+    A record that read the host's speed (:func:`record_host_gflops`) is scaled by it against
+    ``host_gflops`` (the reading now): a record from a host half as fast counts half its pace.
     The records were timed in the layout they ran in (the study's: two runs side by side), so
     the estimate holds for that layout."""
     if records is None or not Path(records).is_dir():
@@ -329,9 +348,18 @@ def expected_wall_s(job: Job, records: Path | None) -> float | None:
     _, cfg, out, method = job
     env = cfg["env"]["name"]
     rule = cfg["env"]["rule"] if env == "chemical" else env
-    same = [r for r in load_records(records) if r["method"] == method and r["env"] == env]
+    recs = [r for r in load_records(records) if r["env"] == env]
+    same = [r for r in recs if r["method"] == method] or [
+        r for r in recs if r["method"] == method.split("_")[0]
+    ]
     mine = [r for r in same if r["rule"] == rule] or same
-    per_step = sorted(r["wall_s"] / r["finished_step"] for r in mine if r.get("finished_step"))
+
+    def pace(rec: Mapping[str, Any]) -> float:
+        then = record_host_gflops(rec)
+        scale = then / host_gflops if then and host_gflops else 1.0
+        return rec["wall_s"] / rec["finished_step"] * scale
+
+    per_step = sorted(pace(r) for r in mine if r.get("finished_step"))
     if not per_step:
         return None
     done = 0
@@ -345,14 +373,21 @@ def expected_wall_s(job: Job, records: Path | None) -> float | None:
     return per_step[len(per_step) // 2] * left  # the median run's pace
 
 
-def deferral(job: Job, records: Path | None, deadline: float, unknown_s: float,
-             now: float | None = None) -> str | None:  # fmt: skip
+def deferral(
+    job: Job,
+    records: Path | None,
+    deadline: float,
+    unknown_s: float,
+    now: float | None = None,
+    host_gflops: float | None = None,
+) -> str | None:
     """Why ``job`` should not start before the ``deadline`` (unix time), or None if it would
-    finish by then: its expected wall time (:func:`expected_wall_s`, with a 10 % margin; a
-    method without records is taken to need ``unknown_s``) exceeds the time left. A run not
-    started cannot be lost when the session running it ends."""
+    finish by then: its expected wall time (:func:`expected_wall_s` on a host reading
+    ``host_gflops``, with a 10 % margin; a method without records is taken to need
+    ``unknown_s``) exceeds the time left. A run not started cannot be lost when the session
+    running it ends."""
     left = deadline - (time.time() if now is None else now)
-    need = expected_wall_s(job, records)
+    need = expected_wall_s(job, records, host_gflops)
     basis = "from its method's records"
     if need is None:
         need, basis = unknown_s, "no record of its method: assumed"
@@ -425,7 +460,8 @@ def execute(
     the sweep; ignored with ``address``, where the cluster's CPUs decide). ``records``: file
     each finished run's record there and skip jobs whose record already covers them.
     ``deadline`` (unix time): skip jobs that would not finish by then (:func:`deferral`,
-    judged for each job as if it started now)."""
+    judged for each job as if it started now, with the records' paces scaled by the host's
+    speed now)."""
     if backend not in ("local", "ray"):
         raise ValueError(f"backend: {backend!r} is not one of local, ray")
     if retries < 0:
@@ -435,9 +471,14 @@ def execute(
     todo: list[Job] = []
     bar = _bar(len(jobs))
     say = report or bar.write
+    host = host_speed() if deadline is not None else None  # the records' paces scale by it
     for job in jobs:
         have = covered(job, records)
-        why = None if have or deadline is None else deferral(job, records, deadline, unknown_s)
+        why = (
+            None
+            if have or deadline is None
+            else deferral(job, records, deadline, unknown_s, host_gflops=host)
+        )
         if have is not None or why is not None:
             msg = f"skipped (record {have})" if have else f"skipped ({why})"
             outcomes.append(Outcome(job[0], "skipped", msg, have))

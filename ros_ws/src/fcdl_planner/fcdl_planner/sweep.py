@@ -340,7 +340,8 @@ def expected_wall_s(
     continues from its last checkpoint). None: no record of the method to go by.
 
     A record that read the host's speed (:func:`record_host_gflops`) is scaled by it against
-    ``host_gflops`` (the reading now): a record from a host half as fast counts half its pace.
+    ``host_gflops`` (the reading now): a record from a host half as fast counts half its time
+    per loop step.
     The records were timed in the layout they ran in (the study's: two runs side by side), so
     the estimate holds for that layout."""
     if records is None or not Path(records).is_dir():

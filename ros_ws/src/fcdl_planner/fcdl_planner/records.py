@@ -66,6 +66,13 @@ def host_speed() -> float:
     return round(reference_gflops(1), 2)
 
 
+def segment_speeds(segment: Mapping[str, Any]) -> list[float]:
+    """A run segment's host-speed readings (:func:`host_speed` at its start and end, where
+    taken): the provenance keys that :func:`build_record` writes."""
+    keys = ("reference_gflops_1thread", "reference_gflops_1thread_end")
+    return [float(segment[k]) for k in keys if isinstance(segment.get(k), (int, float))]
+
+
 def machine_info() -> dict[str, Any]:
     """Platform, CPU model, cores, torch's CPU kernel level and thread counts, load average."""
     import torch

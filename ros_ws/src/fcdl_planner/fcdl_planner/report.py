@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from .records import segment_speeds
+
 FULL_BUDGET = 16_100  # the release's loop steps (1,000 warm-up + 15,100 CEM + update)
 LEVELS = (("n2", "test1"), ("n4", "test2"), ("n6", "test3"))
 REWARD_COLS = ("train", "test1/return", "test2/return", "test3/return")
@@ -436,11 +438,7 @@ def provenance_lines(groups) -> list[str]:
                     loads.append(mc["load_avg"][0])
                 if seg.get("load_avg_end"):
                     loads_end.append(seg["load_avg_end"][0])
-                speeds += [
-                    seg[k]
-                    for k in ("reference_gflops_1thread", "reference_gflops_1thread_end")
-                    if seg.get(k)
-                ]
+                speeds += [v for v in segment_speeds(seg) if v]
             walls.append(r["wall_s"] / 60)
     out = [f"- commit `{tag}`: {len(runs)} run segment(s)" for tag, runs in commits.items()]
     out.append("- machine: " + "; ".join(sorted(machines)))

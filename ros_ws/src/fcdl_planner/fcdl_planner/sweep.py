@@ -35,7 +35,14 @@ from pathlib import Path
 from typing import Any
 
 from .config import DEFAULTS
-from .records import build_record, host_speed, load_records, record_path, write_record
+from .records import (
+    build_record,
+    host_speed,
+    load_records,
+    record_path,
+    segment_speeds,
+    write_record,
+)
 
 Job = tuple[str, dict[str, Any], Path, str]
 LOG_FILE = "run.log"
@@ -321,13 +328,7 @@ def record_host_gflops(rec: Mapping[str, Any]) -> float | None:
     """The mean reference-kernel reading (one thread, GFLOP/s) over a record's run segments,
     taken at each segment's start and end (:func:`fcdl_planner.records.host_speed`); None for a
     record from before the readings were taken."""
-    keys = ("reference_gflops_1thread", "reference_gflops_1thread_end")
-    vals = [
-        float(seg[k])
-        for seg in rec.get("provenance") or []
-        for k in keys
-        if isinstance(seg.get(k), (int, float)) and seg[k] > 0
-    ]
+    vals = [v for seg in rec.get("provenance") or [] for v in segment_speeds(seg) if v > 0]
     return sum(vals) / len(vals) if vals else None
 
 

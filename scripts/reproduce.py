@@ -160,8 +160,9 @@ def main(argv: list[str] | None = None) -> int:
         help="do not start a run that would not finish by this time (unix seconds or ISO "
         "8601): its expected wall time from the committed records of its method (a variant "
         "without records: its base method's), scaled by the host's speed now against theirs "
-        "where they read it; 3 h for a method without records; so that no run is cut off "
-        "when a session ends",
+        "where they read it (records with readings first: its rule's, else the other Chemical "
+        "rule's); 3 h for a method without records; so that no run is cut off when a "
+        "session ends",
     )  # fmt: skip
     args = p.parse_args(argv)
     if args.address and args.backend != "ray":

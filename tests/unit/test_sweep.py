@@ -151,15 +151,24 @@ def test_deferral_scales_records_by_host_speed_and_lets_a_variant_use_its_base(
     # 110 s with the margin on a host as fast as the record's; 55 s on one twice as fast
     assert deferral(job, records, deadline=100.0, unknown_s=0.0, now=0.0, host_gflops=50.0)
     assert deferral(job, records, 100.0, 0.0, now=0.0, host_gflops=100.0) is None
-    # a record without readings is taken as it is, whatever the host reads now
+    # a record without readings is taken as it is, and with a reading now only where no
+    # record has one
     write_record({**done, "seed": 2, "wall_s": 100.0, "finished_step": 50}, records)
-    assert expected_wall_s(job, records, host_gflops=100.0) == pytest.approx(100.0)  # median
+    assert expected_wall_s(job, records) == pytest.approx(100.0)
+    assert expected_wall_s(job, records, host_gflops=100.0) == pytest.approx(50.0)  # seed 1's
     # fcdl_free has no record: its base method's pace; ncd_free none at all
     free = ("fcdl_free s1", cfg, tmp_path / "free", "fcdl_free")
     assert expected_wall_s(free, records) == pytest.approx(100.0)
     assert expected_wall_s(("ncd_free s1", cfg, tmp_path / "n", "ncd_free"), records) is None
     write_record({**done, "method": "fcdl_free", "wall_s": 10.0, "finished_step": 50}, records)
     assert expected_wall_s(free, records) == pytest.approx(10.0)  # its own, once it has one
+    # full_chain's only record has no reading: with a reading now, full_fork's scaled records
+    # (the same sizes per loop step) go first; without one, the rule's own record
+    chain = load_config(None, [*TINY, "env.rule=full_chain"])
+    cjob = ("fcdl chain", chain, tmp_path / "chain", "fcdl")
+    write_record({**done, "rule": "full_chain", "wall_s": 400.0, "finished_step": 50}, records)
+    assert expected_wall_s(cjob, records) == pytest.approx(400.0)
+    assert expected_wall_s(cjob, records, host_gflops=100.0) == pytest.approx(50.0)
 
 
 def test_local_sweep_files_records_skips_them_and_reports_a_bad_run_once(tmp_path: Path) -> None:

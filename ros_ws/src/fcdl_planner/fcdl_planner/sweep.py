@@ -342,7 +342,9 @@ def expected_wall_s(
 
     A record that read the host's speed (:func:`record_host_gflops`) is scaled by it against
     ``host_gflops`` (the reading now): a record from a host half as fast counts half its time
-    per loop step.
+    per loop step. Given a reading now, records with readings come first: the rule's, else
+    the env's other rules' (a Chemical rule changes the graph, not the sizes a loop step
+    computes with), and only then the rule's records without readings.
     The records were timed in the layout they ran in (the study's: two runs side by side), so
     the estimate holds for that layout."""
     if records is None or not Path(records).is_dir():
@@ -355,6 +357,9 @@ def expected_wall_s(
         r for r in recs if r["method"] == method.split("_")[0]
     ]
     mine = [r for r in same if r["rule"] == rule] or same
+    if host_gflops:
+        read = [r for r in mine if record_host_gflops(r)]
+        mine = read or [r for r in same if record_host_gflops(r)] or mine
 
     def pace(rec: Mapping[str, Any]) -> float:
         then = record_host_gflops(rec)

@@ -66,6 +66,7 @@ QUEUE="${STUDY_QUEUE:-
 5000  magnetic   fcdl,ncd,oracle,mlp,modular,cdl,nps,gnn 1-3
 16100 full_fork  modular,nps        1-3
 16100 full_chain modular,nps        1-3
+16100 full_fork  fcdl_k2,fcdl_k4,fcdl_k8,fcdl_k32 1-3
 16100 full_fork  fcdl_kmeans,fcdl_revive 1-3
 9000  full_fork  grader,gnn         1-3
 9000  full_chain grader,gnn         1-3
@@ -73,7 +74,8 @@ QUEUE="${STUDY_QUEUE:-
 # Notes on the queue. CDL (own networks), GRADER (GRU), NPS: docs/models.md. Magnetic: every
 # column of Table 1 but GRADER's (categorical only) at the Magnetic preset's 5,000 loop steps;
 # FCDL's and NCD's sparsity weight is the one chosen without ground truth by
-# scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS). fcdl_kmeans / fcdl_revive:
+# scripts/select_lambda.py (fcdl_model.config.ENV_MODEL_DEFAULTS). fcdl_k<K>: FCDL with
+# codebook size K (the default is 16), the paper's Table 3. fcdl_kmeans / fcdl_revive:
 # beyond the paper (k-means codebook initialisation, dead-code revival). GRADER and GNN at a
 # reduced budget: one update and five 640-candidate roll-outs take ~2.6 s (GRADER) and ~2.3 s
 # (GNN) on one core here (docs/results.md, "Dynamics models"), ~10 h per full-budget run;

@@ -211,3 +211,30 @@ def test_provenance_lines_give_the_host_speed_only_where_segments_measured_it() 
         "`benchmarks/reference.py`): 33–80 GFLOP/s, 3 readings"
     ]
     assert "- wall time per run: 10–20 min (median 15)" in lines
+
+
+def test_magnetic_difference_table_compares_train_and_test_returns() -> None:
+    """FCDL − each Magnetic method, Welch CI over seeds, for Train and the test task."""
+
+    def mag(method: str, seed: int, test: float) -> dict:
+        rec = dict(_record(seed, [0.0, test], [0.1, 0.2]), env="magnetic", rule="magnetic")
+        rec["method"] = method
+        for ev in rec["evals"]:
+            ev["downstream"] = {"test": ev["downstream"]["test1"]}
+        eps = rec["episodes"]  # training returns shifted by the test return: same differences
+        eps["return_mean"] = [r + test for r in eps["return_mean"]]
+        return rec
+
+    recs = [mag("fcdl", s, 4.0 + 0.1 * s) for s in (1, 2, 3)]
+    recs += [mag("mlp", s, 1.0 + 0.2 * s) for s in (1, 2, 3)]
+    md = report.study_markdown(recs, 3000).splitlines()
+    head = md.index(
+        "#### FCDL against each method, Magnetic, last evaluation: difference of means "
+        "[95 % Welch CI]; bold: the interval excludes 0"
+    )
+    assert md[head + 2] == "| FCDL − method | Train | Test |"
+    d = report.welch_difference([4.1, 4.2, 4.3], [1.2, 1.4, 1.6])
+    cell = f"**{d[0]:+.2f} [{d[1]:+.2f}, {d[2]:+.2f}]**"
+    assert md[head + 4] == f"| mlp | {cell} | {cell} |"
+    # without FCDL records there is nothing to compare
+    assert "FCDL against each method, Magnetic" not in report.study_markdown(recs[3:], 3000)

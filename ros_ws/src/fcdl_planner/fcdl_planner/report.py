@@ -300,23 +300,31 @@ def magnetic_table(groups, how: str) -> list[str]:
     return lines
 
 
-def difference_table(groups, rule: str, how: str) -> list[str]:
-    """FCDL minus each other method: test reward and OOD accuracy per level, Welch 95 % CI."""
+# the difference table's columns: (heading, run_summary key, a fraction shown in %)
+CHEMICAL_DIFFERENCES = (
+    *((f"reward {lvl}", f"{t}/return", False) for lvl, t in LEVELS),
+    *((f"OOD acc. {lvl}", f"ood/{t}/accuracy", True) for lvl, t in LEVELS),
+)
+MAGNETIC_DIFFERENCES = (("Train", "train", False), ("Test", "test/return", False))
+
+
+def difference_table(
+    groups, rule: str, how: str, columns: Sequence[tuple[str, str, bool]] = CHEMICAL_DIFFERENCES
+) -> list[str]:
+    """FCDL minus each other method, Welch 95 % CI, per column (Chemical: test reward and OOD
+    accuracy per level; Magnetic, rule ``"magnetic"``: :data:`MAGNETIC_DIFFERENCES`)."""
     if (rule, "fcdl") not in groups:
         return []
     ours = groups[(rule, "fcdl")]
-    keys = [("reward", f"{t}/return", False) for _, t in LEVELS]
-    keys += [("OOD acc.", f"ood/{t}/accuracy", True) for _, t in LEVELS]
-    heads = [f"{name} {lvl}" for (name, _, _), (lvl, _) in zip(keys, LEVELS * 2)]
     lines = [
-        "| FCDL − method | " + " | ".join(heads) + " |",
-        "|---|" + "---|" * len(keys),
+        "| FCDL − method | " + " | ".join(head for head, _, _ in columns) + " |",
+        "|---|" + "---|" * len(columns),
     ]
     for m in _methods(groups, rule):
         if m == "fcdl":
             continue
         cells = []
-        for _, key, pct in keys:
+        for _, key, pct in columns:
             d = welch_difference(_values(ours, how, key), _values(groups[(rule, m)], how, key))
             if d is None:
                 cells.append("—")
@@ -482,6 +490,19 @@ def section_name(budget: int) -> str:
     return "study-tables" if budget == FULL_BUDGET else f"study-tables-{budget}"
 
 
+def _difference_section(diff: list[str], where: str, title: str) -> list[str]:
+    """A difference table with its heading; nothing without one."""
+    if not diff:
+        return []
+    return [
+        f"#### FCDL against each method, {where}, {title}: difference of means "
+        "[95 % Welch CI]; bold: the interval excludes 0",
+        "",
+        *diff,
+        "",
+    ]
+
+
 def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
     """The whole generated study section of docs/results.md."""
     groups = group(records, budget)
@@ -510,17 +531,11 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
             lines += results_table(groups, rule, how, "reward") + [""]
             lines += [f"#### Table 2 — prediction accuracy (%), {rule}, {title}", ""]
             lines += results_table(groups, rule, how, "accuracy") + [""]
-            diff = difference_table(groups, rule, how)
-            if diff:
-                lines += [
-                    f"#### FCDL against each method, {rule}, {title}: difference of means "
-                    "[95 % Welch CI]; bold: the interval excludes 0",
-                    "",
-                    *diff,
-                    "",
-                ]
+            lines += _difference_section(difference_table(groups, rule, how), rule, title)
         if magnetic:
             lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
+            diff = difference_table(magnetic, "magnetic", how, MAGNETIC_DIFFERENCES)
+            lines += _difference_section(diff, "Magnetic", title)
     for rule in _rules(groups):
         reach = reach_table(groups, rule)
         if reach:

@@ -238,3 +238,27 @@ def test_magnetic_difference_table_compares_train_and_test_returns() -> None:
     assert md[head + 4] == f"| mlp | {cell} | {cell} |"
     # without FCDL records there is nothing to compare
     assert "FCDL against each method, Magnetic" not in report.study_markdown(recs[3:], 3000)
+
+
+def test_ablation_table_pairs_the_free_variants_and_the_priors_effect() -> None:
+    """fcdl_free − ncd_free, fcdl − fcdl_free and ncd − ncd_free, listed only where both sides
+    have records, with the same Welch interval as the main difference table."""
+
+    def run(method: str, seed: int, r: float) -> dict:
+        return {**_record(seed, [0.0, r], [0.1, r / 20]), "method": method}
+
+    recs = [run("fcdl", s, 14.0 + s) for s in (1, 2, 3)]
+    recs += [run("fcdl_free", s, 10.0 + 0.5 * s) for s in (1, 2, 3)]
+    recs += [run("ncd_free", s, 6.0 + 0.3 * s) for s in (1, 2, 3)]
+    md = report.study_markdown(recs, 3000).splitlines()
+    head = next(
+        i for i, x in enumerate(md) if x.startswith("#### The fairness ablation, full_fork")
+    )
+    assert md[head + 2].startswith("| pair | reward n2 |")
+    rows = [x for x in md[head + 4 : head + 8] if x.startswith("| ")]
+    assert [x.split(" | ")[0] for x in rows] == ["| fcdl_free − ncd_free", "| fcdl − fcdl_free"]
+    d = report.welch_difference([10.5, 11.0, 11.5], [6.3, 6.6, 6.9])
+    assert rows[0].split(" | ")[1] == f"**{d[0]:+.2f} [{d[1]:+.2f}, {d[2]:+.2f}]**"
+    # without a pair of methods there is no ablation section
+    only = [r for r in recs if r["method"] != "fcdl_free"]
+    assert "fairness ablation" not in report.study_markdown(only, 3000)

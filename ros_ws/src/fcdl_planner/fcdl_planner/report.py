@@ -308,6 +308,30 @@ CHEMICAL_DIFFERENCES = (
 MAGNETIC_DIFFERENCES = (("Train", "train", False), ("Test", "test/return", False))
 
 
+def _difference_cells(
+    a: list, b: list, how: str, columns: Sequence[tuple[str, str, bool]]
+) -> list[str]:
+    """One table row's cells: mean of ``a`` minus mean of ``b`` [Welch 95 % CI] per column,
+    bold where the interval excludes 0; "—" where a side has fewer than two seeds."""
+    cells = []
+    for _, key, pct in columns:
+        d = welch_difference(_values(a, how, key), _values(b, how, key))
+        if d is None:
+            cells.append("—")
+            continue
+        k = 100.0 if pct else 1.0
+        sig = "**" if d[1] > 0 or d[2] < 0 else ""
+        cells.append(f"{sig}{k * d[0]:+.2f} [{k * d[1]:+.2f}, {k * d[2]:+.2f}]{sig}")
+    return cells
+
+
+def _header(first: str, columns: Sequence[tuple[str, str, bool]]) -> list[str]:
+    return [
+        f"| {first} | " + " | ".join(head for head, _, _ in columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+
+
 def difference_table(
     groups, rule: str, how: str, columns: Sequence[tuple[str, str, bool]] = CHEMICAL_DIFFERENCES
 ) -> list[str]:
@@ -316,24 +340,29 @@ def difference_table(
     if (rule, "fcdl") not in groups:
         return []
     ours = groups[(rule, "fcdl")]
-    lines = [
-        "| FCDL − method | " + " | ".join(head for head, _, _ in columns) + " |",
-        "|---|" + "---|" * len(columns),
-    ]
+    lines = _header("FCDL − method", columns)
     for m in _methods(groups, rule):
-        if m == "fcdl":
-            continue
-        cells = []
-        for _, key, pct in columns:
-            d = welch_difference(_values(ours, how, key), _values(groups[(rule, m)], how, key))
-            if d is None:
-                cells.append("—")
-                continue
-            k = 100.0 if pct else 1.0
-            sig = "**" if d[1] > 0 or d[2] < 0 else ""
-            cells.append(f"{sig}{k * d[0]:+.2f} [{k * d[1]:+.2f}, {k * d[2]:+.2f}]{sig}")
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        if m != "fcdl":
+            cells = _difference_cells(ours, groups[(rule, m)], how, columns)
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return lines
+
+
+def ablation_table(
+    groups, rule: str, how: str, columns: Sequence[tuple[str, str, bool]] = CHEMICAL_DIFFERENCES
+) -> list[str]:
+    """The fairness ablation (``_free``: no causal-order prior) as pairs of runs: FCDL against
+    NCD when both learn without the prior, and what the prior changes for each of them. A pair
+    is listed when both of its methods have records."""
+    pairs = [("fcdl_free", "ncd_free"), ("fcdl", "fcdl_free"), ("ncd", "ncd_free")]
+    rows = [
+        f"| {a} − {b} | "
+        + " | ".join(_difference_cells(groups[(rule, a)], groups[(rule, b)], how, columns))
+        + " |"
+        for a, b in pairs
+        if (rule, a) in groups and (rule, b) in groups
+    ]
+    return _header("pair", columns) + rows if rows else []
 
 
 # loop steps of the global-graph table's SHD columns (2,000: the first model evaluation, the
@@ -532,6 +561,16 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
             lines += [f"#### Table 2 — prediction accuracy (%), {rule}, {title}", ""]
             lines += results_table(groups, rule, how, "accuracy") + [""]
             lines += _difference_section(difference_table(groups, rule, how), rule, title)
+            ablation = ablation_table(groups, rule, how)
+            if ablation:
+                lines += [
+                    f"#### The fairness ablation, {rule}, {title}: difference of means "
+                    "[95 % Welch CI] per pair (`_free`: the whole graph learned, no causal-order "
+                    "prior); bold: the interval excludes 0",
+                    "",
+                    *ablation,
+                    "",
+                ]
         if magnetic:
             lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
             diff = difference_table(magnetic, "magnetic", how, MAGNETIC_DIFFERENCES)

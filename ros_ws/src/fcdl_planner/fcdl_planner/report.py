@@ -519,17 +519,16 @@ def section_name(budget: int) -> str:
     return "study-tables" if budget == FULL_BUDGET else f"study-tables-{budget}"
 
 
-def _difference_section(diff: list[str], where: str, title: str) -> list[str]:
-    """A difference table with its heading; nothing without one."""
-    if not diff:
-        return []
-    return [
+def _section(table: list[str], heading: str) -> list[str]:
+    """A table under its heading; nothing without a table."""
+    return [heading, "", *table, ""] if table else []
+
+
+def _difference_heading(where: str, title: str) -> str:
+    return (
         f"#### FCDL against each method, {where}, {title}: difference of means "
-        "[95 % Welch CI]; bold: the interval excludes 0",
-        "",
-        *diff,
-        "",
-    ]
+        "[95 % Welch CI]; bold: the interval excludes 0"
+    )
 
 
 def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
@@ -560,21 +559,18 @@ def study_markdown(records: Sequence[Mapping[str, Any]], budget: int) -> str:
             lines += results_table(groups, rule, how, "reward") + [""]
             lines += [f"#### Table 2 — prediction accuracy (%), {rule}, {title}", ""]
             lines += results_table(groups, rule, how, "accuracy") + [""]
-            lines += _difference_section(difference_table(groups, rule, how), rule, title)
-            ablation = ablation_table(groups, rule, how)
-            if ablation:
-                lines += [
-                    f"#### The fairness ablation, {rule}, {title}: difference of means "
-                    "[95 % Welch CI] per pair (`_free`: the whole graph learned, no causal-order "
-                    "prior); bold: the interval excludes 0",
-                    "",
-                    *ablation,
-                    "",
-                ]
+            diff = difference_table(groups, rule, how)
+            lines += _section(diff, _difference_heading(rule, title))
+            ablation_heading = (
+                f"#### The fairness ablation, {rule}, {title}: difference of means "
+                "[95 % Welch CI] per pair (`_free`: the whole graph learned, no causal-order "
+                "prior); bold: the interval excludes 0"
+            )
+            lines += _section(ablation_table(groups, rule, how), ablation_heading)
         if magnetic:
             lines += [f"#### Table 1 — Magnetic, {title}", "", *magnetic_table(magnetic, how), ""]
             diff = difference_table(magnetic, "magnetic", how, MAGNETIC_DIFFERENCES)
-            lines += _difference_section(diff, "Magnetic", title)
+            lines += _section(diff, _difference_heading("Magnetic", title))
     for rule in _rules(groups):
         reach = reach_table(groups, rule)
         if reach:
